@@ -1,0 +1,1 @@
+"""Built-in sprl agents (stable-baselines3 PPO and SAC)."""

@@ -1,0 +1,1 @@
+"""Built-in sprl environments (point_mass, maze, pick_and_place, stump_tracks)."""

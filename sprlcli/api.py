@@ -1,0 +1,365 @@
+"""The plugin contracts of sprl, version ``API_VERSION``.
+
+Three plugin kinds meet in the training loop (Algorithm 1 of the paper):
+
+* an **env plugin** describes a contextual MDP: its context space, its named target
+  distributions ``mu``, the initial curriculum distributions, how to build a batch of
+  environments and how to evaluate a policy;
+* an **agent plugin** wraps an RL algorithm (stable-baselines3 for the built-ins);
+* a **curriculum plugin** owns the context distribution ``p_k`` and updates it from
+  finished episodes.
+
+Every plugin class declares ``api_version`` and a pydantic ``Params`` model; the registry
+refuses a class whose ``api_version`` differs from :data:`API_VERSION` or that lacks a
+required member. Plugins are constructed by the loop and never call the loop back.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from sprlcli.contexts import ContextSpace, Distribution
+
+API_VERSION = 1
+
+
+class PluginParams(BaseModel):
+    """Base of every plugin's parameter model: unknown keys are errors, not silently ignored."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+
+# --------------------------------------------------------------------------- episodes
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One finished episode, as every curriculum receives it (exactly once).
+
+    ``discounted_return`` is sum_t gamma^t r_t with the env plugin's gamma; ``ret`` is the
+    undiscounted return; ``initial_obs`` lets critic-based estimators evaluate V(s0, c).
+    """
+
+    context: np.ndarray
+    discounted_return: float
+    ret: float
+    success: bool
+    length: int
+    initial_obs: np.ndarray | None = None
+
+
+@dataclass
+class EpisodeBatch:
+    """The episodes finished since the last curriculum update, as arrays."""
+
+    contexts: np.ndarray  # (n, d)
+    discounted_returns: np.ndarray  # (n,)
+    returns: np.ndarray  # (n,)
+    successes: np.ndarray  # (n,) bool
+    lengths: np.ndarray  # (n,) int
+    initial_obs: np.ndarray | None = None  # (n, obs_dim)
+
+    @classmethod
+    def from_records(cls, records: Sequence[EpisodeRecord], dim: int) -> EpisodeBatch:
+        if not records:
+            return cls(
+                contexts=np.zeros((0, dim)),
+                discounted_returns=np.zeros(0),
+                returns=np.zeros(0),
+                successes=np.zeros(0, dtype=bool),
+                lengths=np.zeros(0, dtype=int),
+            )
+        obs = [r.initial_obs for r in records]
+        return cls(
+            contexts=np.stack([np.asarray(r.context, dtype=float) for r in records]),
+            discounted_returns=np.array([r.discounted_return for r in records], dtype=float),
+            returns=np.array([r.ret for r in records], dtype=float),
+            successes=np.array([r.success for r in records], dtype=bool),
+            lengths=np.array([r.length for r in records], dtype=int),
+            initial_obs=None if any(o is None for o in obs) else np.stack(obs),
+        )
+
+    def __len__(self) -> int:
+        return int(self.contexts.shape[0])
+
+
+# --------------------------------------------------------------------------- batched envs
+
+
+class BatchEnv(abc.ABC):
+    """``num_envs`` copies of one contextual env, stepped together, without auto-reset.
+
+    The loop's :class:`sprlcli.vecenv.CurriculumVecEnv` adds auto-reset with curriculum
+    contexts and episode bookkeeping on top, so every env plugin gets per-episode contexts
+    and exactly-once episode records for free. ``GymBatchEnv`` adapts any gymnasium env that
+    accepts ``reset(options={"context": c})``; an env may ship a faster numpy batch.
+    """
+
+    num_envs: int
+    observation_space: gym.spaces.Box
+    action_space: gym.spaces.Box
+
+    @abc.abstractmethod
+    def reset(self, idx: np.ndarray, contexts: np.ndarray) -> np.ndarray:
+        """Reset the envs ``idx`` to the given contexts; returns their observations."""
+
+    @abc.abstractmethod
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Advance all envs: (obs, reward, terminated, truncated, success), all batched."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release simulator resources."""
+
+
+class GymBatchEnv(BatchEnv):
+    """A :class:`BatchEnv` over a list of gymnasium envs (one per slot).
+
+    Each env must take its context via ``reset(options={"context": c})`` and report success
+    as ``info["is_success"]``. Truncation at the horizon is left to the env (a ``TimeLimit``).
+    """
+
+    def __init__(self, envs: Sequence[gym.Env], seed: int) -> None:
+        self.envs = list(envs)
+        self.num_envs = len(self.envs)
+        self.observation_space = self.envs[0].observation_space
+        self.action_space = self.envs[0].action_space
+        self._seeds = np.random.SeedSequence(seed).generate_state(self.num_envs)
+        self._seeded = [False] * self.num_envs
+
+    def reset(self, idx: np.ndarray, contexts: np.ndarray) -> np.ndarray:
+        out = []
+        for i, c in zip(idx, contexts, strict=True):
+            seed = None if self._seeded[i] else int(self._seeds[i])
+            self._seeded[i] = True
+            obs, _ = self.envs[i].reset(seed=seed, options={"context": np.asarray(c)})
+            out.append(obs)
+        return np.stack(out).astype(np.float32)
+
+    def step(self, actions):
+        obs, rew, term, trunc, succ = [], [], [], [], []
+        for env, a in zip(self.envs, actions, strict=True):
+            o, r, te, tr, info = env.step(a)
+            obs.append(o)
+            rew.append(r)
+            term.append(te)
+            trunc.append(tr)
+            succ.append(bool(info.get("is_success", False)))
+        return (
+            np.stack(obs).astype(np.float32),
+            np.asarray(rew, dtype=np.float64),
+            np.asarray(term, dtype=bool),
+            np.asarray(trunc, dtype=bool),
+            np.asarray(succ, dtype=bool),
+        )
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@dataclass(frozen=True)
+class EvalProtocol:
+    """How an env evaluates a policy.
+
+    ``contexts`` fixes a test set (e.g. the stump-tracks 10 x 10 grid); when it is ``None``
+    the contexts are ``episodes`` samples of the target distribution. ``metrics`` lists the
+    metric names the protocol reports (keys of :func:`sprlcli.evaluation.evaluate`'s
+    result); ``primary`` is the one reproductions compare on.
+    """
+
+    episodes: int = 50
+    contexts: np.ndarray | None = None
+    deterministic: bool = True
+    primary: str = "discounted_return"
+    mastery_threshold: float | None = None  # return above which a test task counts as mastered
+    extra_targets: tuple[str, ...] = ()  # further named targets reported at evaluation
+
+
+# --------------------------------------------------------------------------- plugins
+
+
+class EnvPlugin(abc.ABC):
+    """A contextual environment family.
+
+    Subclasses set the class attributes and implement :meth:`make_batch`. ``gamma`` is the
+    discount used for ``discounted_return`` and is handed to the agent.
+    """
+
+    api_version: ClassVar[int] = API_VERSION
+    Params: ClassVar[type[PluginParams]] = PluginParams
+    gamma: ClassVar[float] = 0.99
+    horizon: ClassVar[int] = 1000
+    default_agent: ClassVar[str] = "ppo"
+    default_target: ClassVar[str] = "uniform"
+
+    def __init__(self, params: PluginParams) -> None:
+        self.params = params
+
+    @property
+    @abc.abstractmethod
+    def context_space(self) -> ContextSpace:
+        """Bounds, names, and optional grid / finite support of the contexts."""
+
+    @abc.abstractmethod
+    def targets(self) -> dict[str, Distribution]:
+        """The named target distributions ``mu``."""
+
+    @abc.abstractmethod
+    def initial_distribution(self, family: str) -> Distribution:
+        """The initial curriculum distribution; ``family`` is 'gaussian' or 'particles'.
+
+        G-SPRL asks for a Gaussian, the particle and grid methods for 'particles'.
+        """
+
+    @abc.abstractmethod
+    def make_batch(self, n_envs: int, seed: int) -> BatchEnv:
+        """Build ``n_envs`` environments stepped together."""
+
+    def evaluation(self) -> EvalProtocol:
+        return EvalProtocol()
+
+    def initial_observations(self, contexts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Observations s0 for the given contexts (for critic estimators V(s0, c)).
+
+        The default resets a fresh single env per context; envs with a closed form override.
+        """
+        batch = self.make_batch(1, int(rng.integers(2**31)))
+        try:
+            return np.concatenate([batch.reset(np.array([0]), c[None]) for c in contexts])
+        finally:
+            batch.close()
+
+
+class Agent(abc.ABC):
+    """An RL agent learning on a vectorised env that it does not own.
+
+    ``learn`` is called once per iteration with n_step env steps and must continue from the
+    env's current state (no reset between iterations). ``value`` is V(s) from the agent's
+    critic; agents without one raise ``NotImplementedError``.
+    """
+
+    api_version: ClassVar[int] = API_VERSION
+    Params: ClassVar[type[PluginParams]] = PluginParams
+
+    @abc.abstractmethod
+    def __init__(self, params: PluginParams, env: Any, seed: int, gamma: float) -> None: ...
+
+    @abc.abstractmethod
+    def learn(self, n_steps: int, callback: Any = None) -> None: ...
+
+    @abc.abstractmethod
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray: ...
+
+    def value(self, obs: np.ndarray) -> np.ndarray:
+        raise NotImplementedError(f"{type(self).__name__} has no critic V(s)")
+
+    @abc.abstractmethod
+    def save(self, path: str) -> None:
+        """Write the agent (weights and optimiser state) to ``path`` (a file)."""
+
+    @abc.abstractmethod
+    def load(self, path: str) -> None:
+        """Restore what :meth:`save` wrote into this agent."""
+
+
+@dataclass
+class CurriculumContext:
+    """What the loop hands a curriculum at construction.
+
+    ``value_fn`` maps observations to V(s) (the agent's critic) and ``initial_obs_fn`` maps
+    contexts to initial observations; together they give the critic estimator V(s0, c).
+    """
+
+    space: ContextSpace
+    target: Distribution
+    initial: Callable[[str], Distribution]
+    rng: np.random.Generator
+    gamma: float
+    value_fn: Callable[[np.ndarray], np.ndarray] | None = None
+    policy_fn: Callable[[np.ndarray], np.ndarray] | None = None
+    initial_obs_fn: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None
+    steps_per_iteration: int = 0
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The curriculum's current distribution, for logs and plots.
+
+    ``particles`` (n, d) with optional ``weights`` (n,) sum to one; ``extra`` holds
+    representation-specific arrays (G-SPRL mean / covariance, NP-SPRL cell probabilities).
+    Written to ``snapshots/iter_XXXXX.npz`` in the same format ``sprl barycenter`` reads.
+    """
+
+    particles: np.ndarray
+    weights: np.ndarray | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class Curriculum(abc.ABC):
+    """A context distribution p_k and its update rule.
+
+    The loop calls :meth:`sample` at episode resets (batched), :meth:`update` once per
+    iteration after ``n_offset`` iterations with the episodes finished since the previous
+    call, and :meth:`observe` with every batch of finished episodes (also during the offset,
+    so estimators and buffers see all data). :meth:`state_dict` must capture everything,
+    including the curriculum's RNG, so a resumed run draws the same next samples.
+    """
+
+    api_version: ClassVar[int] = API_VERSION
+    Params: ClassVar[type[PluginParams]] = PluginParams
+    # Set True to receive every transition through observe_transitions (VDS needs them).
+    needs_transitions: ClassVar[bool] = False
+    # Distribution family asked of the env plugin for the initial p_0 ('gaussian' | 'particles').
+    family: ClassVar[str] = "particles"
+
+    def __init__(self, params: PluginParams, ctx: CurriculumContext) -> None:
+        self.params = params
+        self.ctx = ctx
+        self.rng = ctx.rng
+
+    @abc.abstractmethod
+    def sample(self, n: int) -> np.ndarray:
+        """Draw ``n`` contexts, shape (n, d), inside the context bounds."""
+
+    def observe(self, batch: EpisodeBatch) -> None:  # noqa: B027 - optional hook
+        """See finished episodes (called before :meth:`update` and during the offset)."""
+
+    def observe_transitions(  # noqa: B027 - optional hook
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: np.ndarray,
+        dones: np.ndarray,
+    ) -> None:
+        """See one vectorised step (only when ``needs_transitions``); next_obs is the true
+        successor (the terminal observation for envs that just finished)."""
+
+    def update(self, batch: EpisodeBatch) -> dict[str, Any]:
+        """Update p_k; returns what decided the update (logged to ``updates.jsonl``)."""
+        return {}
+
+    @abc.abstractmethod
+    def snapshot(self) -> Snapshot: ...
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+
+
+PLUGIN_KINDS: dict[str, type] = {"envs": EnvPlugin, "agents": Agent, "curricula": Curriculum}
