@@ -203,6 +203,9 @@ class EnvPlugin(abc.ABC):
     horizon: ClassVar[int] = 1000
     default_agent: ClassVar[str] = "ppo"
     default_target: ClassVar[str] = "uniform"
+    # Algorithm 1's n_step (env steps per iteration) and n_offset (iterations without update).
+    n_step: ClassVar[int] = 4096
+    n_offset: ClassVar[int] = 0
 
     def __init__(self, params: PluginParams) -> None:
         self.params = params
@@ -229,6 +232,18 @@ class EnvPlugin(abc.ABC):
 
     def evaluation(self) -> EvalProtocol:
         return EvalProtocol()
+
+    def agent_defaults(self, agent: str) -> dict[str, Any]:
+        """The paper's hyperparameters of ``agent`` on this env (user settings override them)."""
+        return {}
+
+    def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
+        """The paper's hyperparameters of ``curriculum`` on this env (e.g. delta, epsilon)."""
+        return {}
+
+    def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
+        """Draw the env (and optionally a set of contexts over it) to a PNG at ``path``."""
+        raise NotImplementedError(f"{type(self).__name__} cannot render")
 
     def initial_observations(self, contexts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Observations s0 for the given contexts (for critic estimators V(s0, c)).
