@@ -359,9 +359,14 @@ class Curriculum(abc.ABC):
         rewards: np.ndarray,
         next_obs: np.ndarray,
         dones: np.ndarray,
+        contexts: np.ndarray,
     ) -> None:
-        """See one vectorised step (only when ``needs_transitions``); next_obs is the true
-        successor (the terminal observation for envs that just finished)."""
+        """See one vectorised step (only when ``needs_transitions``).
+
+        Row i of every array belongs to env slot i; ``next_obs`` is the true successor (the
+        terminal observation for a slot whose episode just ended, ``dones[i]`` True) and
+        ``contexts`` the context slot i was playing during this step.
+        """
 
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
         """Update p_k; returns what decided the update (logged to ``updates.jsonl``)."""
