@@ -1,0 +1,44 @@
+"""Errors that the CLI turns into one paragraph and a documented exit code.
+
+Exit codes: 0 ok, 1 runtime failure, 2 usage, 3 config / input, 4 plugin, 5 a claim failed,
+130 interrupted (after writing a checkpoint).
+"""
+
+from __future__ import annotations
+
+
+class SprlError(Exception):
+    """Base of the errors users see; ``exit_code`` is what ``sprl`` exits with."""
+
+    exit_code: int = 1
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        self.message = message
+
+
+class UsageError(SprlError):
+    """Wrong command-line usage (exit 2)."""
+
+    exit_code = 2
+
+
+class ConfigError(SprlError):
+    """A malformed config, spec or input file, or a bad parameter value (exit 3)."""
+
+    exit_code = 3
+
+
+class PluginError(SprlError):
+    """A plugin that is unknown, broken or violates its contract (exit 4)."""
+
+    exit_code = 4
+
+
+EXIT_OK = 0
+EXIT_RUNTIME = 1
+EXIT_USAGE = 2
+EXIT_CONFIG = 3
+EXIT_PLUGIN = 4
+EXIT_CLAIM_FAILED = 5
+EXIT_INTERRUPTED = 130
