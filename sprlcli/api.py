@@ -257,6 +257,18 @@ class EnvPlugin(abc.ABC):
             batch.close()
 
 
+@dataclass(frozen=True)
+class AgentContext:
+    """What the loop tells an agent: its seed, the env's gamma, and the iteration size
+    (so an on-policy agent can make one rollout per iteration: n_steps = steps / n_envs)."""
+
+    seed: int
+    gamma: float
+    steps_per_iteration: int
+    n_envs: int
+    device: str = "cpu"
+
+
 class Agent(abc.ABC):
     """An RL agent learning on a vectorised env that it does not own.
 
@@ -269,7 +281,7 @@ class Agent(abc.ABC):
     Params: ClassVar[type[PluginParams]] = PluginParams
 
     @abc.abstractmethod
-    def __init__(self, params: PluginParams, env: Any, seed: int, gamma: float) -> None: ...
+    def __init__(self, params: PluginParams, env: Any, ctx: AgentContext) -> None: ...
 
     @abc.abstractmethod
     def learn(self, n_steps: int, callback: Any = None) -> None: ...

@@ -1,0 +1,178 @@
+"""PPO and SAC from stable-baselines3 as sprl agents.
+
+Every keyword of the SB3 constructor is a parameter (``--set agent.<name>=...``); names are
+checked against the constructor's signature and values against its type hints, so a typo is
+an error rather than a silently ignored key. The default network is the paper's: three
+hidden layers of 128 units with tanh, for policy and value. In YAML, ``activation_fn`` is a
+name (``tanh``, ``relu``, ``elu``, ...) rather than a Python class.
+"""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from pydantic import ConfigDict, TypeAdapter, ValidationError, model_validator
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sprlcli.api import API_VERSION, Agent, AgentContext, PluginParams
+
+ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
+    "tanh": torch.nn.Tanh,
+    "relu": torch.nn.ReLU,
+    "elu": torch.nn.ELU,
+    "leaky_relu": torch.nn.LeakyReLU,
+    "gelu": torch.nn.GELU,
+    "silu": torch.nn.SiLU,
+}
+# Constructor arguments the loop owns.
+_RESERVED = {"self", "policy", "env", "seed", "device", "verbose", "_init_setup_model"}
+DEFAULT_POLICY_KWARGS = {"net_arch": [128, 128, 128], "activation_fn": "tanh"}
+
+
+def sb3_parameters(algo: type[BaseAlgorithm]) -> dict[str, inspect.Parameter]:
+    """The user-settable constructor parameters of an SB3 algorithm."""
+    sig = inspect.signature(algo.__init__)
+    return {k: p for k, p in sig.parameters.items() if k not in _RESERVED}
+
+
+def _check_value(algo: type[BaseAlgorithm], name: str, value: Any) -> None:
+    hint = sb3_parameters(algo)[name].annotation
+    if hint is inspect.Parameter.empty or isinstance(hint, str):
+        return
+    try:
+        adapter = TypeAdapter(hint)
+    except Exception:  # hints pydantic cannot express (SB3 classes) are not checked
+        return
+    try:
+        adapter.validate_python(value, strict=False)
+    except ValidationError as exc:
+        raise ValueError(
+            f"{name}={value!r} is not a valid {hint}: {exc.errors()[0]['msg']}"
+        ) from None
+
+
+class SB3Params(PluginParams):
+    """Any keyword of the SB3 constructor; checked against ``algo``'s signature."""
+
+    model_config = ConfigDict(extra="allow")
+    algo: ClassVar[type[BaseAlgorithm]]
+
+    @model_validator(mode="after")
+    def _known_keys(self) -> SB3Params:
+        allowed = sb3_parameters(self.algo)
+        for key, value in (self.model_extra or {}).items():
+            if key not in allowed:
+                close = difflib.get_close_matches(key, list(allowed), n=1)
+                hint = f"; did you mean '{close[0]}'?" if close else ""
+                raise ValueError(
+                    f"unknown parameter '{key}' of {self.algo.__name__}{hint} "
+                    f"Allowed: {', '.join(sorted(allowed))}"
+                )
+            _check_value(self.algo, key, value)
+        return self
+
+
+class PPOParams(SB3Params):
+    algo = PPO
+
+
+class SACParams(SB3Params):
+    algo = SAC
+
+
+def build_policy_kwargs(raw: dict[str, Any] | None) -> dict[str, Any]:
+    """Policy kwargs with the paper's default net and activation names resolved."""
+    kw = dict(DEFAULT_POLICY_KWARGS)
+    kw.update(raw or {})
+    act = kw.get("activation_fn")
+    if isinstance(act, str):
+        if act not in ACTIVATIONS:
+            raise ValueError(f"unknown activation_fn '{act}'; allowed: {', '.join(ACTIVATIONS)}")
+        kw["activation_fn"] = ACTIVATIONS[act]
+    return kw
+
+
+class SB3Agent(Agent):
+    """Shared adapter: the loop's VecEnv goes in, ``learn`` continues where it stopped."""
+
+    api_version = API_VERSION
+    algo: ClassVar[type[BaseAlgorithm]]
+
+    def __init__(self, params: SB3Params, env: Any, ctx: AgentContext) -> None:
+        self.params = params
+        self.ctx = ctx
+        self.env = env
+        kwargs = self.constructor_kwargs(params, ctx)
+        self.model = self.algo(
+            "MlpPolicy", env, seed=ctx.seed, device=ctx.device, verbose=0, **kwargs
+        )
+
+    def constructor_kwargs(self, params: SB3Params, ctx: AgentContext) -> dict[str, Any]:
+        kwargs = dict(params.model_extra or {})
+        kwargs.setdefault("gamma", ctx.gamma)
+        kwargs["policy_kwargs"] = build_policy_kwargs(kwargs.get("policy_kwargs"))
+        return kwargs
+
+    def learn(self, n_steps: int, callback: Any = None) -> None:
+        self.model.learn(total_timesteps=n_steps, callback=callback, reset_num_timesteps=False)
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        action, _ = self.model.predict(obs, deterministic=deterministic)
+        return action
+
+    def save(self, path: str) -> None:
+        self.model.save(path)
+
+    def load(self, path: str) -> None:
+        self.model.set_parameters(path, exact_match=True, device=self.ctx.device)
+
+
+class PPOAgent(SB3Agent):
+    """PPO (Schulman et al., 2017). One rollout of n_step env steps per iteration by default:
+    ``n_steps = steps_per_iteration // n_envs`` unless set."""
+
+    Params = PPOParams
+    algo = PPO
+
+    def constructor_kwargs(self, params: SB3Params, ctx: AgentContext) -> dict[str, Any]:
+        kwargs = super().constructor_kwargs(params, ctx)
+        kwargs.setdefault("n_steps", max(1, ctx.steps_per_iteration // ctx.n_envs))
+        rollout = kwargs["n_steps"] * ctx.n_envs
+        kwargs.setdefault("batch_size", min(64, rollout))
+        kwargs["batch_size"] = min(kwargs["batch_size"], rollout)
+        return kwargs
+
+    def value(self, obs: np.ndarray) -> np.ndarray:
+        policy = self.model.policy
+        with torch.no_grad():
+            t, _ = policy.obs_to_tensor(obs)
+            return policy.predict_values(t).cpu().numpy().reshape(-1)
+
+
+class SACAgent(SB3Agent):
+    """SAC (Haarnoja et al., 2018). V(s) is estimated as min_k Q_k(s, pi(s)) with the
+    deterministic policy action. The replay buffer is checkpointed with the weights."""
+
+    Params = SACParams
+    algo = SAC
+
+    def value(self, obs: np.ndarray) -> np.ndarray:
+        policy = self.model.policy
+        with torch.no_grad():
+            t, _ = policy.obs_to_tensor(obs)
+            act = policy.actor(t, deterministic=True)
+            q = torch.cat(policy.critic(t, act), dim=1)
+            return q.min(dim=1).values.cpu().numpy()
+
+    def save(self, path: str) -> None:
+        super().save(path)
+        self.model.save_replay_buffer(path + ".replay.pkl")
+
+    def load(self, path: str) -> None:
+        super().load(path)
+        self.model.load_replay_buffer(path + ".replay.pkl")

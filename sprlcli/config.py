@@ -1,0 +1,249 @@
+"""The configuration of one training run: schema, overrides, and resolution.
+
+A run is described by a :class:`RunConfig` built from (in increasing priority) the env
+plugin's paper defaults, a YAML file (``--config``), the explicit CLI flags, and ``--set
+dotted.path=value`` overrides. ``--set agent.learning_rate=1e-4`` is shorthand for
+``agent.params.learning_rate``. Resolution loads the plugins, validates every parameter with
+the plugin's own ``Params`` model and returns a fully explicit config, which is what the run
+directory stores and what resume uses.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from sprlcli import registry
+from sprlcli.errors import ConfigError
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class EnvSection(_Strict):
+    name: str = "point_mass"
+    target: str | None = Field(None, description="named target mu of the env; None: its default")
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class PluginSection(_Strict):
+    name: str
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class TrainSection(_Strict):
+    seed: int = 0
+    iterations: int = Field(200, ge=1)
+    steps_per_iteration: int | None = Field(None, ge=1, description="n_step; None: env default")
+    n_offset: int | None = Field(None, ge=0, description="iterations without update")
+    n_envs: int = Field(8, ge=1)
+    eval_every: int = Field(5, ge=0, description="iterations between evaluations (0: only last)")
+    eval_episodes: int | None = Field(None, ge=1, description="None: the env protocol's")
+    checkpoint_every: int = Field(1, ge=1)
+    threads: int = Field(1, ge=1, description="torch intra-op threads")
+    device: str = "cpu"
+
+
+class AgentSection(_Strict):
+    name: str | None = Field(None, description="agent plugin; None: the env's default agent")
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class RunConfig(_Strict):
+    env: EnvSection = Field(default_factory=EnvSection)
+    agent: AgentSection = Field(default_factory=AgentSection)
+    curriculum: PluginSection = Field(default_factory=lambda: PluginSection(name="default"))
+    train: TrainSection = Field(default_factory=TrainSection)
+
+
+def _loc(err: dict) -> str:
+    return ".".join(str(p) for p in err["loc"]) or "(top level)"
+
+
+def format_validation(exc: ValidationError, where: str, prefix: str = "") -> str:
+    """One paragraph naming every invalid field and what is allowed."""
+    parts = []
+    for err in exc.errors():
+        loc = prefix + _loc(err)
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            field = err["loc"][-1]
+            parent = err["loc"][:-1]
+            model = RunConfig
+            try:
+                for p in parent:
+                    model = model.model_fields[p].annotation  # type: ignore[assignment]
+                allowed = list(model.model_fields)  # type: ignore[union-attr]
+            except Exception:
+                allowed = []
+            close = difflib.get_close_matches(str(field), allowed, n=1)
+            msg = "unknown key" + (f"; did you mean '{close[0]}'?" if close else "")
+            if allowed:
+                msg += f" Allowed: {', '.join(allowed)}"
+        elif "input" in err and err["type"] not in ("missing",):
+            msg += f" (got {err['input']!r})"
+        parts.append(f"{loc}: {msg}")
+    return f"invalid configuration in {where}: " + "; ".join(parts) + "."
+
+
+def load_yaml(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        raise ConfigError(f"config file {path} does not exist.")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(
+            f"malformed YAML in {path}{at}: {getattr(exc, 'problem', exc)}."
+        ) from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(
+            f"{path} must hold a mapping at the top level, not {type(data).__name__}."
+        )
+    return data
+
+
+def parse_set(item: str) -> tuple[list[str], Any]:
+    """``a.b.c=value`` -> (['a', 'b', 'c'], parsed value); values are parsed as YAML."""
+    if "=" not in item:
+        raise ConfigError(f"--set expects PATH=VALUE, got '{item}'.")
+    key, raw = item.split("=", 1)
+    path = [p for p in key.strip().split(".") if p]
+    if not path:
+        raise ConfigError(f"--set '{item}' has an empty path.")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return path, value
+
+
+_PLUGIN_SECTIONS = ("env", "agent", "curriculum")
+
+
+def apply_set(data: dict[str, Any], path: list[str], value: Any) -> None:
+    """Set ``value`` at ``path``; ``agent.x`` means ``agent.params.x`` for plugin sections."""
+    if path[0] in _PLUGIN_SECTIONS and len(path) >= 2:
+        if path[1] not in ("name", "params", "target"):
+            path = [path[0], "params", *path[1:]]
+    node = data
+    for p in path[:-1]:
+        nxt = node.get(p)
+        if nxt is None:
+            nxt = node[p] = {}
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"--set {'.'.join(path)}: '{p}' is not a section.")
+        node = nxt
+    node[path[-1]] = value
+
+
+def build_raw(
+    file_data: dict[str, Any] | None,
+    flags: dict[str, Any],
+    sets: list[str],
+) -> dict[str, Any]:
+    """Merge file, flags (dotted paths -> value, None = not given) and --set items."""
+    data = copy.deepcopy(file_data or {})
+    for dotted, value in flags.items():
+        if value is not None:
+            apply_set(data, dotted.split("."), value)
+    for item in sets:
+        apply_set(data, *parse_set(item))
+    return data
+
+
+def validate(data: dict[str, Any], where: str) -> RunConfig:
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation(exc, where)) from None
+
+
+def _validate_params(kind: str, name: str, cls: type, params: dict, where: str) -> dict:
+    section = registry.KIND_SINGULAR[kind]
+    try:
+        model = cls.Params.model_validate(params)
+    except ValidationError as exc:
+        parts = []
+        for err in exc.errors():
+            loc = ".".join(str(p) for p in err["loc"])
+            msg = err["msg"]
+            if err["type"] == "extra_forbidden":
+                allowed = list(cls.Params.model_fields)
+                close = difflib.get_close_matches(str(err["loc"][-1]), allowed, n=1)
+                msg = "unknown parameter" + (f"; did you mean '{close[0]}'?" if close else "")
+                msg += f" Allowed: {', '.join(allowed) or 'none'}"
+            elif "input" in err and loc:
+                msg += f" (got {err['input']!r})"
+            msg = msg.removeprefix("Value error, ")
+            path = f"{section}.params.{loc}" if loc else f"{section}.params"
+            parts.append(f"{path}: {msg}")
+        raise ConfigError(
+            f"invalid parameters for {section} '{name}' in {where}: " + "; ".join(parts) + "."
+        ) from None
+    dumped = model.model_dump(mode="json")
+    dumped.update(model.model_extra or {})
+    return dumped
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def resolve(cfg: RunConfig, where: str) -> RunConfig:
+    """Fill every default from the plugins and validate all plugin parameters.
+
+    The result is explicit: env target, agent name, n_step and n_offset are set, and the
+    agent / curriculum params hold the env's paper defaults under the user's values.
+    """
+    env_cls = registry.load("envs", cfg.env.name)
+    env_params = _validate_params("envs", cfg.env.name, env_cls, cfg.env.params, where)
+    env = env_cls(env_cls.Params.model_validate(env_params))
+    targets = env.targets()
+    target = cfg.env.target or env_cls.default_target
+    if target not in targets:
+        close = difflib.get_close_matches(target, list(targets), n=1)
+        hint = f" Did you mean '{close[0]}'?" if close else ""
+        raise ConfigError(
+            f"unknown target '{target}' for env '{cfg.env.name}' (env.target in {where}).{hint} "
+            f"Allowed: {', '.join(targets)}."
+        )
+    agent_name = cfg.agent.name or env_cls.default_agent
+    agent_cls = registry.load("agents", agent_name)
+    agent_params = _deep_merge(env.agent_defaults(agent_name), cfg.agent.params)
+    agent_params = _validate_params("agents", agent_name, agent_cls, agent_params, where)
+    cur_cls = registry.load("curricula", cfg.curriculum.name)
+    cur_params = _deep_merge(env.curriculum_defaults(cfg.curriculum.name), cfg.curriculum.params)
+    cur_params = _validate_params("curricula", cfg.curriculum.name, cur_cls, cur_params, where)
+    train = cfg.train.model_copy(
+        update={
+            "steps_per_iteration": cfg.train.steps_per_iteration or env_cls.n_step,
+            "n_offset": env_cls.n_offset if cfg.train.n_offset is None else cfg.train.n_offset,
+            "eval_episodes": cfg.train.eval_episodes or env.evaluation().episodes,
+        }
+    )
+    return RunConfig(
+        env=EnvSection(name=cfg.env.name, target=target, params=env_params),
+        agent=AgentSection(name=agent_name, params=agent_params),
+        curriculum=PluginSection(name=cfg.curriculum.name, params=cur_params),
+        train=train,
+    )
+
+
+def to_yaml(cfg: RunConfig) -> str:
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)

@@ -1,0 +1,51 @@
+"""``sprl evaluate``: load a run's agent and evaluate it on its targets."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sprlcli import config as cfgmod
+from sprlcli.errors import ConfigError
+from sprlcli.evaluation import evaluate
+from sprlcli.runs import RunDir
+from sprlcli.training import Session
+
+
+def evaluate_run(
+    run_dir: Path, episodes: int | None = None, seed: int = 0, use_checkpoint: bool = False
+) -> dict[str, Any]:
+    """Metrics per target (the run's target first, then the env's extra targets)."""
+    run = RunDir.open(run_dir)
+    cfg = cfgmod.validate(cfgmod.load_yaml(run.config_path), str(run.config_path))
+    cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"n_envs": 1})})
+    session = Session.build(cfg)
+    try:
+        ckpt = run.latest_checkpoint()
+        if run.final_model.exists() and not use_checkpoint:
+            session.agent.load(str(run.final_model))
+            model = "final model"
+        elif ckpt is not None:
+            session.agent.load(str(ckpt / "agent.zip"))
+            model = f"checkpoint {ckpt.name}"
+        else:
+            raise ConfigError(f"{run_dir} has no final model and no checkpoint to evaluate.")
+        protocol = session.env.evaluation()
+        targets = session.env.targets()
+        names = [cfg.env.target, *[n for n in protocol.extra_targets if n != cfg.env.target]]
+        results: dict[str, Any] = {"run_dir": str(run_dir), "model": model, "targets": {}}
+        for j, name in enumerate(names):
+            res = evaluate(
+                session.env,
+                lambda obs: session.agent.predict(obs, deterministic=protocol.deterministic),
+                targets[name],
+                protocol,
+                np.random.default_rng([seed, j]),
+                episodes=episodes or cfg.train.eval_episodes,
+            )
+            results["targets"][name] = res.metrics()
+        return results
+    finally:
+        session.vec.close()

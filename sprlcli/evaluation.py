@@ -1,0 +1,102 @@
+"""Evaluating a policy on a target distribution or a fixed test set.
+
+The metrics: mean discounted return (the paper's point-mass metric), mean return, success
+rate, mean length, mean length of successful episodes (pick-and-place's "steps to
+completion") and, where the protocol sets a mastery threshold, the share of test tasks whose
+return exceeds it (stump tracks' "% mastered", reported in [0, 1]).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from sprlcli.api import EnvPlugin, EvalProtocol
+from sprlcli.contexts import Distribution
+
+MAX_SLOTS = 64
+
+
+@dataclass
+class EvalResult:
+    contexts: np.ndarray
+    discounted_returns: np.ndarray
+    returns: np.ndarray
+    successes: np.ndarray
+    lengths: np.ndarray
+    mastery_threshold: float | None = None
+
+    def metrics(self) -> dict[str, float]:
+        succ = self.successes
+        out = {
+            "discounted_return": float(np.mean(self.discounted_returns)),
+            "return": float(np.mean(self.returns)),
+            "success_rate": float(np.mean(succ)),
+            "length": float(np.mean(self.lengths)),
+            "success_length": float(np.mean(self.lengths[succ])) if succ.any() else float("nan"),
+            "episodes": float(len(self.returns)),
+        }
+        if self.mastery_threshold is not None:
+            out["mastered"] = float(np.mean(self.returns > self.mastery_threshold))
+        return out
+
+
+def run_episodes(
+    env: EnvPlugin,
+    policy: Callable[[np.ndarray], np.ndarray],
+    contexts: np.ndarray,
+    seed: int,
+    max_slots: int = MAX_SLOTS,
+) -> EvalResult:
+    """One episode per context with ``policy``, in batches of at most ``max_slots`` envs."""
+    n = len(contexts)
+    slots = max(1, min(n, max_slots))
+    batch = env.make_batch(slots, seed)
+    gamma, horizon = env.gamma, env.horizon
+    disc, ret = np.zeros(n), np.zeros(n)
+    succ, length = np.zeros(n, dtype=bool), np.zeros(n, dtype=int)
+    try:
+        for start in range(0, n, slots):
+            chunk = np.arange(start, min(start + slots, n))
+            # Pad with the first context so every slot starts a fresh episode.
+            padded = np.concatenate(
+                [contexts[chunk], np.repeat(contexts[chunk[:1]], slots - len(chunk), 0)]
+            )
+            obs = batch.reset(np.arange(slots), padded)
+            alive = np.zeros(slots, dtype=bool)
+            alive[: len(chunk)] = True
+            discount = 1.0
+            for _ in range(horizon):
+                obs, rew, term, trunc, s = batch.step(policy(obs))
+                live = np.flatnonzero(alive)
+                disc[chunk[live]] += discount * rew[live]
+                ret[chunk[live]] += rew[live]
+                succ[chunk[live]] |= s[live]
+                length[chunk[live]] += 1
+                discount *= gamma
+                alive &= ~(term | trunc)
+                if not alive.any():
+                    break
+    finally:
+        batch.close()
+    return EvalResult(contexts, disc, ret, succ, length)
+
+
+def evaluate(
+    env: EnvPlugin,
+    policy: Callable[[np.ndarray], np.ndarray],
+    target: Distribution,
+    protocol: EvalProtocol,
+    rng: np.random.Generator,
+    episodes: int | None = None,
+) -> EvalResult:
+    """Evaluate on the protocol's fixed contexts, or on ``episodes`` samples of ``target``."""
+    if protocol.contexts is not None:
+        contexts = np.asarray(protocol.contexts, dtype=float)
+    else:
+        contexts = env.context_space.project(target.sample(episodes or protocol.episodes, rng))
+    result = run_episodes(env, policy, contexts, seed=int(rng.integers(2**31)))
+    result.mastery_threshold = protocol.mastery_threshold
+    return result

@@ -1,0 +1,413 @@
+"""Optimal transport between particle sets: Monge maps, W2, barycenters, interpolation.
+
+Two interchangeable backends sit behind one interface (:func:`transport`):
+
+- ``"exact"``: the exact OT plan ``P`` from POT's network simplex (``ot.emd``) in float64,
+  with the Monge map read off as the barycentric projection ``T(x_i) = sum_j P_ij y_j / a_i``.
+- ``"sinkhorn"``: entropic OT with GeomLoss ``SamplesLoss("sinkhorn", p=2, blur, scaling)``
+  (the paper's choice). GeomLoss' ``p=2`` cost is ``|x - y|^2 / 2``, so the gradient of the
+  loss with respect to source particle ``x_i`` of mass ``a_i`` is ``a_i (x_i - T(x_i))`` and the
+  map is ``T(x_i) = x_i - grad_i / a_i`` (``-N * grad`` for uniform masses). GeomLoss' own
+  sub-backend is picked here: the dense ``tensorized`` one for small sets, KeOps'
+  ``multiscale`` (d <= 3) / ``online`` one when ``pykeops`` imports, on the GPU when torch
+  sees one.
+
+``backend="auto"`` picks exact OT on a CPU up to :data:`EXACT_MAX_PAIRS` particle pairs
+(there the network simplex beats Sinkhorn and has no blur) and Sinkhorn beyond that or on a
+GPU. Every result says which backend ran (:class:`OTResult`, :func:`resolve_backend`).
+
+Particle masses (the paper's weights of ``q``, ``mu``, ``p_J`` particles) may be non-uniform;
+they are normalised to sum to one. All arrays are numpy ``(N, d)``; the exact backend works
+in float64, the Sinkhorn one in float32 on centred data (what GeomLoss and KeOps are fast at).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+BACKENDS = ("auto", "exact", "sinkhorn")
+# Above this many pairs (N * M) "auto" leaves the network simplex: its dense cost and plan
+# matrices take 16 bytes a pair and its run time grows faster than Sinkhorn's.
+EXACT_MAX_PAIRS = 3000 * 3000
+# GeomLoss' dense backend holds a few N x M float32 matrices; beyond this use KeOps if present.
+TENSORIZED_MAX_PAIRS = 5000 * 5000
+# A source particle with less mass than this has no defined image; it stays where it is.
+_MIN_MASS = 1e-300
+
+
+@dataclass(frozen=True)
+class OTResult:
+    """One transport problem solved: the Monge map image of every source particle.
+
+    ``cost`` is the transport cost ``W2^2`` (squared distance, cost ``|x - y|^2``); for
+    Sinkhorn it is twice the (debiased, if asked) Sinkhorn loss, clamped at zero.
+    ``backend`` names what ran, e.g. ``"exact"`` or ``"sinkhorn/multiscale"``.
+    """
+
+    mapped: np.ndarray
+    cost: float
+    backend: str
+    seconds: float
+
+
+@dataclass(frozen=True)
+class BarycenterResult:
+    """A free-support barycenter: particles with masses, and how it was computed."""
+
+    particles: np.ndarray
+    weights: np.ndarray | None
+    backend: str
+    iterations: int
+    converged: bool
+    seconds: float
+
+
+def keops_available() -> bool:
+    """True when pykeops is importable (GeomLoss can then use its online backends)."""
+    return importlib.util.find_spec("pykeops") is not None
+
+
+def _cuda_available() -> bool:
+    import torch
+
+    return bool(torch.cuda.is_available())
+
+
+def resolve_backend(n: int, m: int, d: int, backend: str = "auto") -> str:
+    """The backend that :func:`transport` runs for an ``n``-to-``m`` problem in ``d`` dims.
+
+    Returns ``"exact"`` or ``"sinkhorn/<geomloss backend>"`` (``tensorized``, ``online`` or
+    ``multiscale``), with ``"@cuda"`` appended when the Sinkhorn solve runs on a GPU.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown OT backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    cuda = _cuda_available() if backend != "exact" else False
+    if backend == "auto":
+        backend = "sinkhorn" if cuda or n * m > EXACT_MAX_PAIRS else "exact"
+    if backend == "exact":
+        return "exact"
+    if n * m <= TENSORIZED_MAX_PAIRS or not keops_available():
+        sub = "tensorized"
+    else:
+        sub = "multiscale" if d <= 3 else "online"
+    return f"sinkhorn/{sub}" + ("@cuda" if cuda else "")
+
+
+def _masses(w: np.ndarray | None, n: int, name: str) -> np.ndarray:
+    if w is None:
+        return np.full(n, 1.0 / n)
+    w = np.asarray(w, dtype=np.float64).reshape(-1)
+    if w.shape != (n,) or np.any(w < 0) or not np.all(np.isfinite(w)) or w.sum() <= 0:
+        raise ValueError(f"{name} must be {n} finite non-negative masses with a positive sum")
+    return w / w.sum()
+
+
+def _as_particles(x: np.ndarray, name: str) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or len(x) == 0:
+        raise ValueError(f"{name} must be a non-empty (N, d) array, got shape {x.shape}")
+    return x
+
+
+def _exact(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+    import ot
+    from scipy.spatial.distance import cdist
+
+    cost = cdist(x, y, "sqeuclidean")
+    # POT's default iteration cap (1e5) stops short of optimality beyond ~1000 particles.
+    plan, log = ot.emd(a, b, cost, numItermax=max(100_000, 50 * cost.size), log=True)
+    if log.get("warning"):
+        raise RuntimeError(f"exact OT (ot.emd) did not converge: {log['warning']}")
+    mapped = plan @ y
+    row = plan.sum(axis=1)
+    has_mass = row > _MIN_MASS
+    mapped[has_mass] /= row[has_mass, None]
+    mapped[~has_mass] = x[~has_mass]
+    return mapped, float(np.sum(plan * cost))
+
+
+def _sinkhorn(
+    x: np.ndarray,
+    y: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    sub: str,
+    blur: float,
+    scaling: float,
+    debias: bool,
+) -> tuple[np.ndarray, float]:
+    import torch
+    from geomloss import SamplesLoss
+
+    device = "cuda" if sub.endswith("@cuda") else "cpu"
+    geom_backend = sub.split("/")[1].split("@")[0]
+    # Translation leaves the map equivariant; centring keeps float32 precise far from 0.
+    shift = 0.5 * (a @ x + b @ y)
+    kw = {"dtype": torch.float32, "device": device}
+    xt = torch.tensor(x - shift, **kw).contiguous().requires_grad_(True)
+    yt = torch.tensor(y - shift, **kw).contiguous()
+    at, bt = torch.tensor(a, **kw), torch.tensor(b, **kw)
+    loss_fn = SamplesLoss(
+        "sinkhorn", p=2, blur=blur, scaling=scaling, debias=debias, backend=geom_backend
+    )
+    loss = loss_fn(at, xt, bt, yt)
+    (grad,) = torch.autograd.grad(loss, [xt])
+    grad = grad.detach().cpu().numpy().astype(np.float64)
+    has_mass = a > _MIN_MASS
+    mapped = x.copy()
+    mapped[has_mass] -= grad[has_mass] / a[has_mass, None]
+    # GeomLoss' cost is |x-y|^2 / 2: the loss approximates W2^2 / 2.
+    return mapped, max(0.0, 2.0 * float(loss.detach().cpu()))
+
+
+def transport(
+    x: np.ndarray,
+    y: np.ndarray,
+    *,
+    x_weights: np.ndarray | None = None,
+    y_weights: np.ndarray | None = None,
+    backend: str = "auto",
+    blur: float = 0.01,
+    scaling: float = 0.9,
+    debias: bool = False,
+) -> OTResult:
+    """Solve OT from particles ``x`` (masses ``x_weights``) to ``y``; see :class:`OTResult`.
+
+    ``blur`` (the entropic scale sqrt(eps), in the units of the data) and ``scaling`` (the
+    eps-annealing factor) only affect Sinkhorn. ``debias=True`` uses the Sinkhorn divergence
+    S_eps, whose map ``T_xy - T_xx + id`` shrinks less than the plain entropic map.
+    """
+    x = _as_particles(x, "x")
+    y = _as_particles(y, "y")
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(f"x is {x.shape[1]}-D but y is {y.shape[1]}-D")
+    a = _masses(x_weights, len(x), "x_weights")
+    b = _masses(y_weights, len(y), "y_weights")
+    chosen = resolve_backend(len(x), len(y), x.shape[1], backend)
+    start = time.perf_counter()
+    if chosen == "exact":
+        mapped, cost = _exact(x, y, a, b)
+    else:
+        mapped, cost = _sinkhorn(x, y, a, b, chosen, blur, scaling, debias)
+    return OTResult(mapped, cost, chosen, time.perf_counter() - start)
+
+
+def monge_map(
+    x: np.ndarray,
+    y: np.ndarray,
+    *,
+    x_weights: np.ndarray | None = None,
+    y_weights: np.ndarray | None = None,
+    backend: str = "auto",
+    blur: float = 0.01,
+    scaling: float = 0.9,
+) -> np.ndarray:
+    """T(x_i) for every source particle, shape of ``x``: the (entropic or exact) Monge map."""
+    res = transport(
+        x,
+        y,
+        x_weights=x_weights,
+        y_weights=y_weights,
+        backend=backend,
+        blur=blur,
+        scaling=scaling,
+    )
+    return res.mapped.reshape(np.shape(x))
+
+
+def w2(
+    x: np.ndarray,
+    y: np.ndarray,
+    *,
+    x_weights: np.ndarray | None = None,
+    y_weights: np.ndarray | None = None,
+    backend: str = "auto",
+    blur: float = 0.01,
+    scaling: float = 0.9,
+) -> float:
+    """The 2-Wasserstein distance W2 (not squared) between two weighted particle sets.
+
+    With Sinkhorn this is sqrt(2 S_eps) from the debiased divergence, which is within
+    O(blur^2) of W2^2 for smooth measures (the plain entropic cost is biased by O(eps log)).
+    """
+    res = transport(
+        x,
+        y,
+        x_weights=x_weights,
+        y_weights=y_weights,
+        backend=backend,
+        blur=blur,
+        scaling=scaling,
+        debias=True,
+    )
+    return float(np.sqrt(res.cost))
+
+
+def interpolate_from_reference(
+    x: np.ndarray,
+    targets: Sequence[np.ndarray],
+    weights: Sequence[float],
+    *,
+    x_weights: np.ndarray | None = None,
+    target_weights: Sequence[np.ndarray | None] | None = None,
+    backend: str = "auto",
+    blur: float = 0.01,
+    scaling: float = 0.9,
+) -> tuple[np.ndarray, list[OTResult]]:
+    """One-step Monge-map interpolation ``x + sum_k w_k (T_k(x) - x)`` (WB-SPRL's update).
+
+    ``T_k`` maps the reference ``x`` onto ``targets[k]``; ``weights`` are ``w_k >= 0`` with
+    ``sum_k w_k <= 1`` (the reference keeps ``1 - sum_k w_k``). Returns the moved particles
+    and the per-target :class:`OTResult` (maps, costs, backends) so callers can reuse them.
+    """
+    x = _as_particles(x, "x")
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+    if len(w) != len(targets):
+        raise ValueError(f"{len(w)} weights for {len(targets)} targets")
+    if np.any(w < 0) or w.sum() > 1 + 1e-9:
+        raise ValueError(f"weights must be >= 0 with sum <= 1, got {w.tolist()}")
+    tw = list(target_weights) if target_weights is not None else [None] * len(targets)
+    results = [
+        transport(
+            x,
+            t,
+            x_weights=x_weights,
+            y_weights=tw[k],
+            backend=backend,
+            blur=blur,
+            scaling=scaling,
+        )
+        for k, t in enumerate(targets)
+    ]
+    moved = x + sum(wk * (r.mapped - x) for wk, r in zip(w, results, strict=True))
+    return moved, results
+
+
+def mccann_interpolation(
+    x: np.ndarray,
+    y: np.ndarray,
+    t: float,
+    *,
+    x_weights: np.ndarray | None = None,
+    y_weights: np.ndarray | None = None,
+    backend: str = "auto",
+    blur: float = 0.01,
+    scaling: float = 0.9,
+) -> np.ndarray:
+    """The displacement interpolant ``(1 - t) x + t T(x)`` at ``t`` in [0, 1].
+
+    Particles keep the masses ``x_weights``. It is the W2 geodesic between the two sets,
+    hence also their barycenter with weights ``(1 - t, t)``.
+    """
+    if not 0.0 <= t <= 1.0:
+        raise ValueError(f"t must lie in [0, 1], got {t}")
+    moved, _ = interpolate_from_reference(
+        x,
+        [y],
+        [t],
+        x_weights=x_weights,
+        target_weights=[y_weights],
+        backend=backend,
+        blur=blur,
+        scaling=scaling,
+    )
+    return moved
+
+
+def _check_barycenter_weights(weights: Sequence[float], k: int) -> np.ndarray:
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+    if k < 2:
+        raise ValueError(f"a barycenter needs at least 2 particle sets, got {k}")
+    if len(w) != k:
+        raise ValueError(f"{len(w)} weights for {k} particle sets")
+    if np.any(w < 0) or not np.all(np.isfinite(w)) or abs(w.sum() - 1.0) > 1e-6:
+        raise ValueError(f"barycenter weights must be >= 0 and sum to 1, got {w.tolist()}")
+    return w / w.sum()
+
+
+def barycenter(
+    sets: Sequence[np.ndarray],
+    weights: Sequence[float],
+    *,
+    set_weights: Sequence[np.ndarray | None] | None = None,
+    n: int | None = None,
+    rng: np.random.Generator | None = None,
+    backend: str = "auto",
+    blur: float = 0.01,
+    scaling: float = 0.9,
+    max_iter: int = 50,
+    tol: float = 1e-4,
+) -> BarycenterResult:
+    """Free-support W2 barycenter ``argmin_z sum_k w_k W2^2(z, X_k)`` of K >= 2 sets.
+
+    The support starts at the set with the largest weight ``w_k`` (the reference, with its
+    masses) and follows the fixed point ``z <- sum_k w_k T_{z -> X_k}(z)`` (Alvarez-Esteban
+    et al. 2016) until the RMS move is below ``tol`` times the sets' spread. The first step
+    skips the identity map to the reference itself. For K = 2 that first step is already
+    the McCann interpolant, which is the exact barycenter, so no more steps are taken.
+
+    ``n`` asks for a barycenter of ``n`` equal-mass particles instead: they are drawn from
+    the reference with ``rng`` (without replacement where possible, slightly jittered
+    duplicates otherwise) and every step uses all K maps.
+    """
+    start = time.perf_counter()
+    w = _check_barycenter_weights(weights, len(sets))
+    xs = [_as_particles(s, f"set {k}") for k, s in enumerate(sets)]
+    dims = {s.shape[1] for s in xs}
+    if len(dims) != 1:
+        raise ValueError(f"particle sets have different dimensions {sorted(dims)}")
+    sw = list(set_weights) if set_weights is not None else [None] * len(xs)
+    masses = [_masses(m, len(s), f"weights of set {k}") for k, (s, m) in enumerate(zip(xs, sw))]
+    ref = int(np.argmax(w))
+    if n is None:
+        z, z_mass, skip_ref = xs[ref].copy(), masses[ref], True
+    else:
+        if rng is None:
+            raise ValueError("a barycenter with a chosen size n needs an rng (np.random.Generator)")
+        src, pm = xs[ref], masses[ref]
+        replace = n > np.count_nonzero(pm)
+        z = src[rng.choice(len(src), size=n, replace=replace, p=pm)].copy()
+        if replace:
+            # Identical particles get identical images forever; a tiny jitter lets them split.
+            z += 1e-3 * src.std(axis=0) * rng.standard_normal(z.shape)
+        z_mass, skip_ref = np.full(n, 1.0 / n), False
+    spread = float(np.sqrt(sum(wk * np.sum(s.var(axis=0)) for wk, s in zip(w, xs)))) or 1.0
+    used = resolve_backend(len(z), max(len(s) for s in xs), xs[0].shape[1], backend)
+    converged, it = False, 0
+    for it in range(1, max_iter + 1):
+        new = np.zeros_like(z)
+        for k, s in enumerate(xs):
+            if w[k] == 0.0:
+                continue
+            if skip_ref and k == ref:
+                new += w[k] * z
+                continue
+            res = transport(
+                z,
+                s,
+                x_weights=z_mass,
+                y_weights=masses[k],
+                backend=backend,
+                blur=blur,
+                scaling=scaling,
+            )
+            used = res.backend
+            new += w[k] * res.mapped
+        move = float(np.sqrt(np.sum(z_mass[:, None] * (new - z) ** 2)))
+        z = new
+        if skip_ref and len(xs) == 2:
+            converged = True
+            break
+        skip_ref = False
+        if move <= tol * spread:
+            converged = True
+            break
+    weights_out = None if n is not None or sw[ref] is None else z_mass
+    return BarycenterResult(z, weights_out, used, it, converged, time.perf_counter() - start)

@@ -1,0 +1,149 @@
+"""Plugin discovery through the entry-point groups ``sprl.envs``, ``sprl.agents`` and
+``sprl.curricula``.
+
+Listing reads only distribution metadata (nothing is imported). Loading imports one entry
+point, then checks its contract: the class derives from the kind's ABC in
+:mod:`sprlcli.api`, declares ``api_version == API_VERSION`` and a pydantic ``Params``, and
+implements every abstract member. The built-ins are found the same way as third-party
+plugins: through the entry points of the installed ``sprl`` distribution.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib.metadata as md
+import inspect
+import warnings
+from dataclasses import dataclass
+from functools import cache
+
+from pydantic import BaseModel
+
+from sprlcli.api import API_VERSION, PLUGIN_KINDS
+from sprlcli.errors import PluginError
+
+GROUPS = {kind: f"sprl.{kind}" for kind in PLUGIN_KINDS}
+KIND_SINGULAR = {"envs": "env", "agents": "agent", "curricula": "curriculum"}
+
+
+@dataclass(frozen=True)
+class PluginInfo:
+    """One entry point, as listed from metadata."""
+
+    kind: str
+    name: str
+    value: str
+    distribution: str
+    version: str
+
+    @property
+    def group(self) -> str:
+        return GROUPS[self.kind]
+
+    def describe(self) -> str:
+        return (
+            f"{KIND_SINGULAR[self.kind]} '{self.name}' (group {self.group}, entry point "
+            f"'{self.value}', distribution {self.distribution} {self.version})"
+        )
+
+
+def _kind(kind: str) -> str:
+    if kind not in GROUPS:
+        raise PluginError(f"unknown plugin kind '{kind}'; allowed: {', '.join(GROUPS)}")
+    return kind
+
+
+@cache
+def list_plugins(kind: str) -> tuple[PluginInfo, ...]:
+    """All entry points of a kind, de-duplicated (editable installs may list them twice).
+
+    When two distributions register the same name, the first one found wins and a warning
+    names both.
+    """
+    found: dict[str, PluginInfo] = {}
+    for ep in md.entry_points(group=GROUPS[_kind(kind)]):
+        dist = getattr(ep, "dist", None)
+        info = PluginInfo(
+            kind=kind,
+            name=ep.name,
+            value=ep.value,
+            distribution=dist.metadata["Name"] if dist is not None else "?",
+            version=dist.version if dist is not None else "?",
+        )
+        prev = found.get(ep.name)
+        if prev is None:
+            found[ep.name] = info
+        elif (prev.value, prev.distribution) != (info.value, info.distribution):
+            warnings.warn(f"{info.describe()} is shadowed by {prev.describe()}", stacklevel=2)
+    return tuple(sorted(found.values(), key=lambda i: i.name))
+
+
+def find(kind: str, name: str) -> PluginInfo:
+    """The entry point ``name`` of ``kind``, or a PluginError with "did you mean"."""
+    plugins = list_plugins(kind)
+    for info in plugins:
+        if info.name == name:
+            return info
+    names = [p.name for p in plugins]
+    close = difflib.get_close_matches(name, names, n=1)
+    hint = f" Did you mean '{close[0]}'?" if close else ""
+    raise PluginError(
+        f"unknown {KIND_SINGULAR[kind]} '{name}' (entry-point group {GROUPS[kind]}).{hint} "
+        f"Installed: {', '.join(names) or 'none'}. `sprl plugins list` shows all plugins."
+    )
+
+
+def check_contract(kind: str, obj: object) -> None:
+    """Raise ``TypeError`` / ``ValueError`` describing how ``obj`` violates its contract."""
+    base = PLUGIN_KINDS[kind]
+    if not (inspect.isclass(obj) and issubclass(obj, base)):
+        raise TypeError(f"expected a subclass of sprlcli.api.{base.__name__}, got {obj!r}")
+    version = getattr(obj, "api_version", None)
+    if version != API_VERSION:
+        raise ValueError(
+            f"it declares api_version={version!r} but this sprl provides api_version={API_VERSION}"
+        )
+    params = getattr(obj, "Params", None)
+    if not (inspect.isclass(params) and issubclass(params, BaseModel)):
+        raise TypeError("its Params is not a pydantic model")
+    missing = sorted(getattr(obj, "__abstractmethods__", ()))
+    if missing:
+        raise TypeError(f"it does not implement {', '.join(missing)}")
+
+
+def load(kind: str, name: str) -> type:
+    """Import and validate the plugin ``name``; every failure is a PluginError (exit 4)."""
+    info = find(kind, name)
+    ep = md.EntryPoint(name=info.name, value=info.value, group=info.group)
+    try:
+        obj = ep.load()
+    except Exception as exc:  # any import-time failure of third-party code
+        raise PluginError(f"cannot load {info.describe()}: {type(exc).__name__}: {exc}") from exc
+    try:
+        check_contract(kind, obj)
+    except (TypeError, ValueError) as exc:
+        raise PluginError(f"{info.describe()} breaks the plugin contract: {exc}") from exc
+    return obj
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    info: PluginInfo
+    ok: bool
+    error: str | None = None
+
+
+def check(kind: str | None = None, name: str | None = None) -> list[CheckResult]:
+    """Load and validate plugins (all, one kind, or one name across kinds)."""
+    kinds = [kind] if kind else list(GROUPS)
+    results = []
+    for k in kinds:
+        for info in list_plugins(k):
+            if name is not None and info.name != name:
+                continue
+            try:
+                load(k, info.name)
+                results.append(CheckResult(info, True))
+            except PluginError as exc:
+                results.append(CheckResult(info, False, exc.message))
+    return results

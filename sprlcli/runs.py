@@ -1,0 +1,235 @@
+"""The run directory: everything one training run writes, written atomically.
+
+Layout::
+
+    RUN/
+      config.yaml        resolved config (every default explicit); resume reads it
+      meta.json          command line, package versions, host, start time
+      metrics.csv        one row per finished iteration (rewritten atomically from the checkpoint)
+      updates.jsonl      one line per curriculum update: what decided it
+      snapshots/iter_XXXXX.npz   the curriculum's distribution (particles, weights, extras)
+      checkpoints/iter_XXXXX/    agent weights + loop state (curriculum, RNG, metrics rows)
+      checkpoints/LATEST         name of the newest complete checkpoint
+      final/model.zip            the final agent
+      COMPLETE                   written last; a run with it is done
+
+A checkpoint directory is built under a temporary name and renamed into place, and LATEST is
+replaced atomically, so a run killed at any moment resumes from its last whole iteration.
+Checkpoints are pickles of this run's own state: load only run directories you trust.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import pickle
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Iterable
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sprlcli.config import RunConfig, to_yaml
+from sprlcli.errors import ConfigError
+
+VERSIONED_PACKAGES = (
+    "sprl",
+    "numpy",
+    "scipy",
+    "torch",
+    "stable-baselines3",
+    "gymnasium",
+    "gymnasium-robotics",
+    "mujoco",
+    "geomloss",
+    "pot",
+    "scikit-learn",
+)
+KEEP_CHECKPOINTS = 2
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in VERSIONED_PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def save_snapshot_npz(
+    path: Path, particles: np.ndarray, weights: np.ndarray | None, extra: dict
+) -> None:
+    """The one particle format of sprl: ``particles`` (n, d), optional ``weights`` (n,)."""
+    buf = io.BytesIO()
+    arrays = {"particles": np.asarray(particles, dtype=float)}
+    if weights is not None:
+        arrays["weights"] = np.asarray(weights, dtype=float)
+    arrays.update({k: np.asarray(v) for k, v in extra.items() if k not in arrays})
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+class RunDir:
+    """A run directory on disk (see the module docstring for its layout)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    # -- creation -------------------------------------------------------------------------------
+
+    @staticmethod
+    def check_free(path: Path, overwrite: bool) -> None:
+        """Refuse an existing non-empty directory unless ``overwrite``."""
+        path = Path(path)
+        if path.exists() and not path.is_dir():
+            raise ConfigError(f"run directory {path} exists and is not a directory.")
+        if path.exists() and any(path.iterdir()) and not overwrite:
+            raise ConfigError(
+                f"run directory {path} already exists. Use `sprl train --resume {path}` to "
+                "continue it, or --overwrite to start it again from scratch."
+            )
+
+    @classmethod
+    def create(cls, path: Path, cfg: RunConfig, argv: list[str], overwrite: bool = False) -> RunDir:
+        path = Path(path)
+        cls.check_free(path, overwrite)
+        if path.exists() and any(path.iterdir()):
+            shutil.rmtree(path)
+        run = cls(path)
+        path.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run.config_path, to_yaml(cfg))
+        meta = {
+            "command": argv,
+            "cwd": os.getcwd(),
+            "versions": package_versions(),
+            "host": platform.node(),
+            "platform": platform.platform(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "python": sys.executable,
+        }
+        atomic_write_text(run.path / "meta.json", json.dumps(meta, indent=2))
+        return run
+
+    @classmethod
+    def open(cls, path: Path) -> RunDir:
+        run = cls(Path(path))
+        if not run.config_path.exists():
+            raise ConfigError(f"{path} is not a sprl run directory (no config.yaml).")
+        return run
+
+    # -- paths ----------------------------------------------------------------------------------
+
+    @property
+    def config_path(self) -> Path:
+        return self.path / "config.yaml"
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.path / "checkpoints"
+
+    @property
+    def final_model(self) -> Path:
+        return self.path / "final" / "model.zip"
+
+    @property
+    def is_complete(self) -> bool:
+        return (self.path / "COMPLETE").exists()
+
+    def snapshot_path(self, iteration: int) -> Path:
+        return self.path / "snapshots" / f"iter_{iteration:05d}.npz"
+
+    # -- metrics --------------------------------------------------------------------------------
+
+    def write_metrics(self, rows: list[dict[str, Any]]) -> None:
+        fields: list[str] = []
+        for row in rows:
+            fields.extend(k for k in row if k not in fields)
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=fields, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write_text(self.path / "metrics.csv", buf.getvalue())
+
+    def read_metrics(self) -> list[dict[str, str]]:
+        path = self.path / "metrics.csv"
+        if not path.exists():
+            return []
+        with path.open() as fh:
+            return list(csv.DictReader(fh))
+
+    def write_updates(self, updates: Iterable[dict[str, Any]]) -> None:
+        text = "".join(json.dumps(u, default=_json_default) + "\n" for u in updates)
+        atomic_write_text(self.path / "updates.jsonl", text)
+
+    # -- checkpoints ----------------------------------------------------------------------------
+
+    def save_checkpoint(self, iteration: int, state: dict[str, Any], save_agent) -> None:
+        """Write agent + loop state as checkpoint ``iteration``; then point LATEST at it."""
+        self.checkpoints.mkdir(parents=True, exist_ok=True)
+        name = f"iter_{iteration:05d}"
+        tmp = Path(tempfile.mkdtemp(dir=self.checkpoints, prefix=f".{name}."))
+        try:
+            save_agent(str(tmp / "agent.zip"))
+            with (tmp / "state.pkl").open("wb") as fh:
+                pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            final = self.checkpoints / name
+            if final.exists():
+                shutil.rmtree(final)
+            os.replace(tmp, final)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        atomic_write_text(self.checkpoints / "LATEST", name)
+        for old in sorted(self.checkpoints.glob("iter_*"))[:-KEEP_CHECKPOINTS]:
+            shutil.rmtree(old, ignore_errors=True)
+
+    def latest_checkpoint(self) -> Path | None:
+        pointer = self.checkpoints / "LATEST"
+        if not pointer.exists():
+            return None
+        path = self.checkpoints / pointer.read_text().strip()
+        return path if (path / "state.pkl").exists() else None
+
+    @staticmethod
+    def load_state(checkpoint: Path) -> dict[str, Any]:
+        with (checkpoint / "state.pkl").open("rb") as fh:
+            return pickle.load(fh)
+
+    def mark_complete(self) -> None:
+        atomic_write_text(self.path / "COMPLETE", time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return str(obj)

@@ -1,0 +1,142 @@
+"""The stable-baselines3 ``VecEnv`` through which every agent sees a contextual env.
+
+It adds to a :class:`sprlcli.api.BatchEnv` what Algorithm 1 needs: at every reset of a slot
+a context is drawn from the curriculum (batched over the slots that reset together), every
+finished episode becomes one :class:`EpisodeRecord` (exactly once), and the horizon is
+enforced uniformly. Success of an episode means the env reported success at any step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+from sprlcli.api import BatchEnv, EpisodeRecord
+
+ContextSource = Callable[[int], np.ndarray]
+TransitionHook = Callable[
+    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None
+]
+
+
+class CurriculumVecEnv(VecEnv):
+    """Auto-resetting vector env with per-episode contexts and episode records."""
+
+    def __init__(
+        self,
+        batch: BatchEnv,
+        context_source: ContextSource,
+        gamma: float,
+        horizon: int,
+        transition_hook: TransitionHook | None = None,
+    ) -> None:
+        super().__init__(batch.num_envs, batch.observation_space, batch.action_space)
+        self.batch = batch
+        self.context_source = context_source
+        self.gamma = gamma
+        self.horizon = horizon
+        self.transition_hook = transition_hook
+        n = batch.num_envs
+        self.contexts = np.zeros((n, 0))
+        self._ret = np.zeros(n)
+        self._disc = np.zeros(n)
+        self._discount = np.ones(n)
+        self._len = np.zeros(n, dtype=int)
+        self._success = np.zeros(n, dtype=bool)
+        self._obs = np.zeros((n, *batch.observation_space.shape), dtype=np.float32)
+        self._initial_obs = self._obs.copy()
+        self._actions: np.ndarray | None = None
+        self.finished: list[EpisodeRecord] = []
+        self.total_steps = 0
+
+    # -- VecEnv API ---------------------------------------------------------------------------
+
+    def reset(self) -> np.ndarray:
+        idx = np.arange(self.num_envs)
+        self._reset_slots(idx)
+        return self._obs.copy()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        obs, rew, term, trunc, succ = self.batch.step(self._actions)
+        self.total_steps += self.num_envs
+        self._ret += rew
+        self._disc += self._discount * rew
+        self._discount *= self.gamma
+        self._len += 1
+        self._success |= succ
+        trunc = trunc | (self._len >= self.horizon)
+        done = term | trunc
+        if self.transition_hook is not None:
+            self.transition_hook(self._obs, self._actions, rew, obs, done, self.contexts.copy())
+        infos: list[dict] = [{} for _ in range(self.num_envs)]
+        idx = np.flatnonzero(done)
+        if idx.size:
+            for i in idx:
+                self.finished.append(
+                    EpisodeRecord(
+                        context=self.contexts[i].copy(),
+                        discounted_return=float(self._disc[i]),
+                        ret=float(self._ret[i]),
+                        success=bool(self._success[i]),
+                        length=int(self._len[i]),
+                        initial_obs=self._initial_obs[i].copy(),
+                    )
+                )
+                infos[i] = {
+                    "terminal_observation": obs[i].copy(),
+                    "TimeLimit.truncated": bool(trunc[i] and not term[i]),
+                    "is_success": bool(self._success[i]),
+                }
+            self._obs = obs
+            self._reset_slots(idx)
+        else:
+            self._obs = obs
+        return self._obs.copy(), rew.astype(np.float32), done, infos
+
+    def _reset_slots(self, idx: np.ndarray) -> None:
+        contexts = np.asarray(self.context_source(len(idx)), dtype=np.float64)
+        if self.contexts.shape[1] != contexts.shape[1]:
+            self.contexts = np.zeros((self.num_envs, contexts.shape[1]))
+        self.contexts[idx] = contexts
+        self._obs[idx] = self.batch.reset(idx, contexts)
+        self._initial_obs[idx] = self._obs[idx]
+        self._ret[idx] = 0.0
+        self._disc[idx] = 0.0
+        self._discount[idx] = 1.0
+        self._len[idx] = 0
+        self._success[idx] = False
+
+    def pop_finished(self) -> list[EpisodeRecord]:
+        out, self.finished = self.finished, []
+        return out
+
+    def close(self) -> None:
+        self.batch.close()
+
+    # SB3 calls these for wrappers and seeding; the batch owns its own seeding.
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self, attr_name, None) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name, value, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        raise AttributeError(f"CurriculumVecEnv has no per-env method {method_name!r}")
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False for _ in self._indices(indices)]
+
+    def seed(self, seed=None):
+        return [None] * self.num_envs
+
+    def _indices(self, indices):
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, int):
+            return [indices]
+        return indices
