@@ -1,0 +1,57 @@
+"""Shared state of the particle curricula (WB-SPRL, CURROT).
+
+Both represent the context distribution by N equally weighted particles,
+q(c) = 1/N sum_n delta_{c_n}(c) (paper appendix C), sample it by drawing particles uniformly
+with replacement, estimate J(pi, c) with a :mod:`sprlcli.estimators` estimator and differ only
+in how the particles move at an update.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
+from sprlcli.estimators import build_estimator
+
+
+def sample_particles(particles: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` draws, uniformly with replacement, from the particle set q."""
+    return particles[rng.integers(len(particles), size=n)].copy()
+
+
+class ParticleCurriculum(Curriculum):
+    """N particles initialised from the env's 'particles' initial distribution p_0.
+
+    Subclasses set ``self.particles`` in :meth:`update`; their ``Params`` must have the fields
+    ``n_particles`` and ``estimator``.
+    """
+
+    family = "particles"
+
+    def __init__(self, params: PluginParams, ctx: CurriculumContext) -> None:
+        super().__init__(params, ctx)
+        self.estimator = build_estimator(params.estimator, ctx)
+        p0 = ctx.initial("particles").sample(params.n_particles, self.rng)
+        self.particles = ctx.space.project(np.asarray(p0, dtype=float))
+
+    def sample(self, n: int) -> np.ndarray:
+        return sample_particles(self.particles, n, self.rng)
+
+    def observe(self, batch: EpisodeBatch) -> None:
+        self.estimator.observe(batch)
+
+    def snapshot(self) -> Snapshot:
+        return Snapshot(particles=self.particles.copy())
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state["particles"] = self.particles.copy()
+        state["estimator"] = self.estimator.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.particles = np.asarray(state["particles"], dtype=float).copy()
+        self.estimator.load_state_dict(state["estimator"])

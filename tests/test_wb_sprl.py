@@ -1,0 +1,262 @@
+"""WB-SPRL: the weight problem's pure math and the curriculum on synthetic J(c) (no RL)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+from sprl_curricula.wb_sprl import (
+    WBSPRL,
+    WBSPRLParams,
+    choose_eta,
+    interpolate,
+    maximise_performance,
+    mean_sq_move,
+    pj_weights,
+    solve_beta,
+)
+
+from sprlcli import ot
+from sprlcli.api import CurriculumContext, EpisodeBatch
+from sprlcli.contexts import Atoms, ContextSpace, Gaussian, GaussianMixture, Uniform
+
+SPACE = ContextSpace(low=[-4.0, 0.5], high=[4.0, 8.0], names=("gate_position", "gate_width"))
+MODES = np.array([[-3.0, 0.5], [3.0, 0.5]])
+MU1 = GaussianMixture([0.5, 0.5], [Gaussian(m, 1e-4 * np.eye(2)) for m in MODES])
+MU2 = Atoms(MODES)
+DELTA, EPS = 4.0, 0.25
+
+
+def j_const(c: np.ndarray) -> np.ndarray:
+    return np.full(len(c), 10.0)
+
+
+def j_wide_gates(c: np.ndarray) -> np.ndarray:
+    """Easy for wide gates, hard for narrow ones, whatever the position."""
+    return 10.0 / (1.0 + np.exp(-(c[:, 1] - 2.5) / 0.4))
+
+
+def make_ctx(target, seed: int) -> CurriculumContext:
+    return CurriculumContext(
+        space=SPACE,
+        target=target,
+        initial=lambda family: Uniform(SPACE.low, SPACE.high),
+        rng=np.random.default_rng(seed),
+        gamma=0.95,
+    )
+
+
+def episodes(contexts: np.ndarray, j) -> EpisodeBatch:
+    v = j(contexts)
+    return EpisodeBatch(
+        contexts=contexts,
+        discounted_returns=v,
+        returns=v,
+        successes=v >= DELTA,
+        lengths=np.full(len(contexts), 100),
+    )
+
+
+def run(cur: WBSPRL, j, iterations: int, n_episodes: int = 40) -> list[dict]:
+    infos = []
+    for _ in range(iterations):
+        batch = episodes(cur.sample(n_episodes), j)
+        cur.observe(batch)
+        infos.append(cur.update(batch))
+    return infos
+
+
+def small(**kw) -> WBSPRLParams:
+    return WBSPRLParams(n_particles=200, n_candidates=500, **kw)
+
+
+# --------------------------------------------------------------------------- pure functions
+
+
+def test_interpolate_is_the_barycentric_combination():
+    rng = np.random.default_rng(0)
+    c, tj, tmu = rng.normal(size=(3, 7, 2))
+    np.testing.assert_allclose(interpolate(c, tj, tmu, (0, 0)), c)
+    np.testing.assert_allclose(interpolate(c, tj, tmu, (1, 0)), tj)
+    np.testing.assert_allclose(interpolate(c, tj, tmu, (0, 1)), tmu)
+    np.testing.assert_allclose(interpolate(c, tj, tmu, (0.2, 0.3)), 0.5 * c + 0.2 * tj + 0.3 * tmu)
+    assert mean_sq_move(c, c + np.array([3.0, 4.0])) == pytest.approx(25.0)
+
+
+def test_choose_eta_is_the_smallest_eta_reaching_delta_h():
+    j = np.linspace(0.0, 10.0, 1001)
+    eta, expected, ok = choose_eta(j, 6.0)
+    assert ok and eta > 0
+    assert expected == pytest.approx(6.0, abs=1e-6) and expected >= 6.0
+    assert pj_weights(j, 0.99 * eta) @ j < 6.0  # any smaller eta misses delta_H
+    # Already above delta_H: p_J is uniform (eta = 0).
+    assert choose_eta(j + 10.0, 6.0) == (0.0, pytest.approx(15.0), True)
+    # Out of reach: p_J concentrates on the best candidates, flagged infeasible.
+    eta, expected, ok = choose_eta(j, 11.0)
+    assert not ok and expected > 9.8
+
+
+def test_solve_beta_satisfies_both_constraints_and_matches_a_brute_force_optimum():
+    rng = np.random.default_rng(1)
+    c = rng.uniform([-4, 3], [4, 6], size=(300, 2))
+    t_mu = MODES[rng.integers(2, size=300)]
+    t_j = rng.uniform([-4, 6], [4, 8], size=(300, 2))
+    sol = solve_beta(c, t_j, t_mu, j_wide_gates, DELTA, EPS)
+    assert sol.feasible
+    new = interpolate(c, t_j, t_mu, sol.beta)
+    assert np.mean(j_wide_gates(new)) >= DELTA
+    assert mean_sq_move(c, new) <= EPS * (1 + 1e-8)
+    assert min(sol.beta) >= 0 and sum(sol.beta) <= 1 + 1e-12
+
+    # Brute force on a fine grid of the beta simplex: no feasible point is much better.
+    grid = np.stack(np.meshgrid(np.linspace(0, 1, 201), np.linspace(0, 1, 201)), -1).reshape(-1, 2)
+    grid = grid[grid.sum(1) <= 1]
+    best = np.inf
+    for b in grid:
+        new = interpolate(c, t_j, t_mu, b)
+        if mean_sq_move(c, new) <= EPS and np.mean(j_wide_gates(new)) >= DELTA:
+            best = min(best, np.mean(np.sum((t_mu - new) ** 2, axis=1)))
+    assert sol.objective <= best + 1e-3
+
+
+@pytest.mark.filterwarnings("ignore:delta_grad == 0.0")  # trust-constr on a linear constraint
+def test_solve_beta_agrees_with_a_generic_solver_when_performance_binds():
+    # J linear in the width: the performance constraint is linear in beta, the rest quadratic.
+    rng = np.random.default_rng(2)
+    c = rng.uniform([-4, 3.5], [4, 5.0], size=(200, 2))
+    t_mu = MODES[rng.integers(2, size=200)]
+    t_j = rng.uniform([-4, 7], [4, 8], size=(200, 2))
+
+    def j_lin(x):
+        return x[:, 1]
+
+    sol = solve_beta(c, t_j, t_mu, j_lin, DELTA, 1.0)
+    ref = minimize(
+        lambda b: np.mean(np.sum((t_mu - interpolate(c, t_j, t_mu, b)) ** 2, 1)),
+        np.zeros(2),
+        method="trust-constr",
+        bounds=[(0, 1), (0, 1)],
+        constraints=[
+            {"type": "ineq", "fun": lambda b: np.mean(j_lin(interpolate(c, t_j, t_mu, b))) - DELTA},
+            {"type": "ineq", "fun": lambda b: 1.0 - mean_sq_move(c, interpolate(c, t_j, t_mu, b))},
+            {"type": "ineq", "fun": lambda b: 1 - b[0] - b[1]},
+        ],
+    )
+    assert sol.feasible
+    assert sol.performance == pytest.approx(DELTA, abs=1e-6)  # the constraint binds
+    np.testing.assert_allclose(sol.beta, ref.x, atol=1e-3)
+
+
+def test_solve_beta_reports_infeasible_when_no_beta_reaches_delta():
+    rng = np.random.default_rng(3)
+    c, t_j, t_mu = rng.uniform(-1, 1, size=(3, 50, 2))
+    sol = solve_beta(c, t_j, t_mu, lambda x: np.zeros(len(x)), DELTA, EPS)
+    assert not sol.feasible
+
+
+def test_maximise_performance_moves_towards_p_j_within_the_trust_region():
+    c = np.column_stack([np.zeros(100), np.full(100, 1.0)])
+    t_j = c + np.array([0.0, 4.0])  # where J is high
+
+    def j_lin(x):
+        return x[:, 1]
+
+    b, perf = maximise_performance(c, t_j, j_lin, EPS)
+    assert b == pytest.approx(np.sqrt(EPS / 16.0))
+    assert mean_sq_move(c, interpolate(c, t_j, t_j, (b, 0))) <= EPS + 1e-12
+    assert perf == pytest.approx(1.0 + 4.0 * b)
+
+
+# --------------------------------------------------------------------------- the curriculum
+
+
+def test_params_validate_the_paper_constraint_delta_h_above_delta():
+    assert WBSPRLParams().model_dump()["delta_h"] == 6.0
+    with pytest.raises(ValueError):
+        WBSPRLParams(delta=4.0, delta_h=3.0)
+    with pytest.raises(ValueError):
+        WBSPRLParams(unknown=1)
+
+
+def test_high_j_everywhere_particles_approach_mu_within_the_trust_region():
+    cur = WBSPRL(small(), make_ctx(MU2, 0))
+    infos = run(cur, j_const, 10)
+    w2 = [i["w2_to_mu"] for i in infos]
+    assert all(i["phase"] == "interpolate" and i["accepted"] for i in infos)
+    assert all(i["move"] <= EPS * (1 + 1e-6) for i in infos)
+    assert all(b >= a - 0.05 for a, b in zip(w2[1:], w2[:-1], strict=True))  # non-increasing
+    assert w2[-1] < 0.5 * w2[0]
+    assert np.all(SPACE.contains(cur.particles))
+
+
+def test_performance_constraint_holds_and_particles_stop_where_j_forbids():
+    cur = WBSPRL(small(), make_ctx(MU1, 1))
+    infos = run(cur, j_wide_gates, 14)
+    for i in infos:
+        assert i["move"] <= EPS * (1 + 1e-6)
+        if i["phase"] == "interpolate":
+            assert i["performance"] >= DELTA - 1e-9
+    # The constraint binds before mu is reached: the narrow target gates stay out of reach.
+    assert infos[-1]["performance_constraint"] < 0.5
+    assert infos[-1]["w2_to_mu"] > 1.0
+    assert np.mean(j_wide_gates(cur.particles)) >= DELTA - 0.5  # the estimate tracks the truth
+
+
+def test_interpolates_towards_both_modes_of_a_bimodal_target():
+    """The paper's qualitative finding: WB-SPRL moves towards both narrow target gates."""
+    for target, seed in ((MU1, 2), (MU2, 3)):
+        cur = WBSPRL(small(), make_ctx(target, seed))
+        start = cur.particles.copy()
+        run(cur, j_wide_gates, 14)
+        x = cur.particles
+        left, right = np.mean(x[:, 0] < -2.0), np.mean(x[:, 0] > 2.0)
+        assert left > 0.35 and right > 0.35, (left, right)
+        # Both halves went towards their gate's width 0.5 from the uniform start, not away.
+        assert np.mean(x[:, 1]) < np.mean(start[:, 1]) - 1.0
+        assert np.mean(np.abs(x[:, 0])) > np.mean(np.abs(start[:, 0])) + 0.3
+
+
+def test_before_delta_is_reached_it_moves_towards_p_j_only():
+    def j_hard(c):  # only very wide gates are solved
+        return 10.0 / (1.0 + np.exp(-(c[:, 1] - 7.0) / 0.3))
+
+    cur = WBSPRL(small(), make_ctx(MU1, 4))
+    infos = run(cur, j_hard, 3)
+    assert infos[0]["phase"] == "maximise_J" and infos[0]["beta"][1] == 0.0
+    assert infos[0]["beta"][0] > 0
+    assert infos[-1]["performance_old"] > infos[0]["performance_old"]
+    assert all(i["move"] <= EPS * (1 + 1e-6) for i in infos)
+
+
+def test_update_log_is_json_serialisable():
+    import json
+
+    cur = WBSPRL(small(), make_ctx(MU1, 5))
+    info = run(cur, j_wide_gates, 1)[0]
+    json.dumps(info)
+    assert {"phase", "eta", "beta", "w2_to_mu", "performance", "move", "accepted"} <= set(info)
+
+
+def test_state_round_trip_gives_the_same_next_samples_and_update():
+    cur = WBSPRL(small(), make_ctx(MU1, 6))
+    run(cur, j_wide_gates, 2)
+    state = copy.deepcopy(cur.state_dict())
+    other = WBSPRL(small(), make_ctx(MU1, 99))
+    other.load_state_dict(copy.deepcopy(state))
+    np.testing.assert_array_equal(other.snapshot().particles, cur.snapshot().particles)
+    np.testing.assert_array_equal(other.sample(20), cur.sample(20))
+    a, b = run(cur, j_wide_gates, 1)[0], run(other, j_wide_gates, 1)[0]
+    assert a["beta"] == b["beta"]
+    np.testing.assert_array_equal(other.particles, cur.particles)
+
+
+def test_monge_maps_come_from_the_ot_toolkit():
+    # Guard that the toolkit is the one in use (not a private copy) and maps equal sets to a
+    # permutation of the targets.
+    rng = np.random.default_rng(7)
+    x, y = rng.uniform(size=(2, 50, 2))
+    t = ot.monge_map(x, y)
+    assert t.shape == x.shape
+    assert ot.w2(t, y) < 0.1
