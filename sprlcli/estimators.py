@@ -22,6 +22,7 @@ from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
+from scipy.spatial.distance import cdist
 from scipy.special import logsumexp
 
 from sprlcli.api import CurriculumContext, EpisodeBatch, PluginParams
@@ -93,8 +94,7 @@ def nadaraya_watson(
     if len(values) == 0:
         return np.full(len(query), float(fallback))
     h = np.broadcast_to(np.asarray(bandwidth, dtype=float), (query.shape[1],))
-    diff = (query[:, None, :] - contexts[None, :, :]) / h
-    logk = -0.5 * np.einsum("qnd,qnd->qn", diff, diff)
+    logk = -0.5 * cdist(query / h, np.asarray(contexts, dtype=float) / h, "sqeuclidean")
     logk = np.concatenate([logk, np.full((len(query), 1), prior_log_weight)], axis=1)
     y = np.append(np.asarray(values, dtype=float), fallback)
     w = np.exp(logk - logsumexp(logk, axis=1, keepdims=True))
