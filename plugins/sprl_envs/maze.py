@@ -97,9 +97,9 @@ class FreeRegion:
     """Where the sphere's centre can be: inside [low, high] and outside every wall box
     inflated by the sphere radius (open boxes, so touching a wall counts as free).
 
-    The inflation uses square corners, which only makes the region smaller (by slivers at the
-    inner block's convex corners, of area (4 - pi) r^2 each), matching the paper's
-    "[-1, 13]^2 minus (1, 11)^2".
+    The inflation uses square corners, which matches the paper's "[-1, 13]^2 minus (1, 11)^2"
+    and only leaves out the slivers at the inner block's four convex corners (area
+    (1 - pi/4) r^2 = 5e-3 each) that the round sphere can also reach.
     """
 
     low: np.ndarray
@@ -113,13 +113,13 @@ class FreeRegion:
         r = ball_radius(model)
         return cls(low=lo.min(0), high=hi.max(0), obstacle_lo=lo - r, obstacle_hi=hi + r)
 
-    def contains(self, c: np.ndarray) -> np.ndarray:
+    def contains(self, c: np.ndarray, atol: float = 1e-9) -> np.ndarray:
         """Boolean (n,): which points c (n, 2) a sphere centre can occupy."""
         c = np.atleast_2d(np.asarray(c, dtype=float))
-        in_box = np.all((c >= self.low) & (c <= self.high), axis=-1)
-        in_obstacle = np.all(
-            (c[:, None] > self.obstacle_lo[None]) & (c[:, None] < self.obstacle_hi[None]), axis=-1
-        ).any(axis=1)
+        in_box = np.all((c >= self.low - atol) & (c <= self.high + atol), axis=-1)
+        # atol: the XML's decimal half-widths do not add up exactly (14.075 - 0.925 - 0.15)
+        lo, hi = self.obstacle_lo + atol, self.obstacle_hi - atol
+        in_obstacle = np.all((c[:, None] > lo[None]) & (c[:, None] < hi[None]), axis=-1).any(axis=1)
         return in_box & ~in_obstacle
 
     @property

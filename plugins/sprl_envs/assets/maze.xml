@@ -10,8 +10,8 @@
 <mujoco model="sprl_maze">
   <compiler angle="radian"/>
   <!-- No gravity: the sphere only has the x and y slide joints. Explicit Euler is stable for the
-       velocity servos (kv dt / m = 0.5 < 2) and, at this step, keeps wall penetration under
-       5e-3 where implicitfast lets an impact at full speed sink in by 1.5e-2. -->
+       velocity servos (kv dt / m = 0.5 < 2) and lets a full-speed impact sink into a wall less
+       than implicitfast does; either way at most about one substep's travel, 3 x 0.01 = 0.03. -->
   <option timestep="0.01" gravity="0 0 0" integrator="Euler"/>
 
   <custom>
@@ -21,7 +21,7 @@
 
   <default>
     <!-- condim 1: frictionless contacts, so the sphere slides along walls instead of sticking;
-         solimp close to 1 keeps the resting penetration under the largest actuator force ~1e-3. -->
+         solimp close to 1 keeps the resting penetration under the largest actuator force < 1e-3. -->
     <geom condim="1" solref="0.02 1" solimp="0.95 0.99 0.001" rgba="0.1 0.1 0.1 1"/>
   </default>
 
