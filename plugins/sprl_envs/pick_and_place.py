@@ -460,7 +460,7 @@ class PickAndPlacePlugin(EnvPlugin):
             ax.plot(c, self.demo.cube[:, k], color=color, ls="--", label=f"cube {axis}")
             ax.axhline(self.demo.goal[k], color=color, ls=":", lw=0.8)
         ax.set_ylabel("position [m] (dotted: goal)")
-        ax.legend(ncol=3, fontsize=7, loc="upper left")
+        ax.legend(ncol=3, fontsize=7, loc="center right")
         ax.set_title(title or f"pick-and-place demonstration (T = {self.demo.length})")
         if contexts is not None and len(contexts):
             idx = np.argmin(np.abs(np.asarray(contexts).reshape(-1, 1) - c[None]), axis=1)
