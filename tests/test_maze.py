@@ -357,3 +357,33 @@ def test_render_writes_a_png(plugin, tmp_path):
 def test_model_loads_from_package_data():
     m = load_model()
     assert m.nq == 2 and m.nu == 2 and m.geom("ball").size[0] == pytest.approx(0.15)
+
+
+def test_ppo_runs_on_the_curriculum_vec_env(plugin):
+    """One short PPO iteration through the loop's VecEnv with the maze's PPO defaults."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from sprlcli.vecenv import CurriculumVecEnv
+
+    rng = np.random.default_rng(0)
+    initial = plugin.initial_distribution("particles")
+    venv = CurriculumVecEnv(
+        plugin.make_batch(4, seed=0), lambda n: initial.sample(n, rng), plugin.gamma, 200
+    )
+    kw = plugin.agent_defaults("ppo")
+    kw["policy_kwargs"] = {
+        "net_arch": kw["policy_kwargs"]["net_arch"],
+        "activation_fn": torch.nn.Tanh,
+    }
+    kw["batch_size"], kw["n_epochs"] = 128, 2  # keep the test short
+    model = PPO("MlpPolicy", venv, n_steps=128, seed=0, gamma=plugin.gamma, device="cpu", **kw)
+    model.learn(total_timesteps=1024)
+    records = venv.pop_finished()
+    assert records, "goals in the start square are found by chance within 1024 steps"
+    for r in records:
+        assert np.all(np.abs(r.context) <= 1) and 1 <= r.length <= HORIZON
+        if r.success:  # sparse reward: 1 once, at the last step
+            assert r.ret == 1.0 and r.discounted_return == pytest.approx(0.995 ** (r.length - 1))
+        else:
+            assert r.ret == 0.0 and r.length == HORIZON
