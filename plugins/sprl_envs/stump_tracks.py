@@ -61,7 +61,6 @@ def _load_bipedal_walker() -> ModuleType:
 
 _bw = _load_bipedal_walker()
 BipedalWalker = _bw.BipedalWalker
-FRICTION = _bw.FRICTION
 TERRAIN_HEIGHT = _bw.TERRAIN_HEIGHT
 TERRAIN_LENGTH = _bw.TERRAIN_LENGTH
 TERRAIN_STARTPAD = _bw.TERRAIN_STARTPAD
@@ -223,21 +222,20 @@ class StumpTracksEnv(BipedalWalker):
         # contacts (and the legs' contact flags) change where a foot crosses an edge vertex.
         ground = self.world.CreateStaticBody()
         ground_x = ground_vertices_x(xs, ground_end)
-        for x0, x1 in zip(ground_x[:-1], ground_x[1:], strict=True):
-            ground.CreateEdgeFixture(
-                vertices=[(x0, y), (x1, y)], friction=FRICTION, categoryBits=0x0001
-            )
+        # Reusing BipedalWalker's fixture defs (friction 2.5, category 1) is several times
+        # faster than pybox2d's keyword constructors.
+        for x0, x1 in zip(ground_x[:-1].tolist(), ground_x[1:].tolist(), strict=True):
+            self.fd_edge.shape.vertices = [(x0, y), (x1, y)]
+            ground.CreateFixture(self.fd_edge)
         ground.color1 = ground.color2 = _GROUND_COLOR
         self.terrain.append(ground)
 
         stumps = self.world.CreateStaticBody()
-        for x, hgt in zip(xs, heights, strict=True):
+        for x, hgt in zip(xs.tolist(), heights.tolist(), strict=True):
             top = y + hgt * TERRAIN_STEP
-            stumps.CreatePolygonFixture(
-                vertices=[(x, y), (x + TERRAIN_STEP, y), (x + TERRAIN_STEP, top), (x, top)],
-                friction=FRICTION,
-                categoryBits=0x0001,
-            )
+            x1 = x + TERRAIN_STEP
+            self.fd_polygon.shape.vertices = [(x, y), (x1, y), (x1, top), (x, top)]
+            stumps.CreateFixture(self.fd_polygon)
         stumps.color1, stumps.color2 = _STUMP_COLORS
         self.terrain.append(stumps)
 
