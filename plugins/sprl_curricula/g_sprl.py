@@ -1,0 +1,455 @@
+"""G-SPRL: self-paced RL with a Gaussian context distribution (Klink et al., JMLR 2021).
+
+The context distribution p_x = N(mean, Sigma) is updated by solving eq. (3) of the paper over its
+parameters x = [mean, log of the Cholesky diagonal, Cholesky off-diagonal]:
+
+* once the performance threshold delta has been reached,
+  min_x KL(p_x || mu)  s.t.  KL(p_old || p_x) <= epsilon,  J(x) >= delta;
+* before that, max_x J(x)  s.t.  KL(p_old || p_x) <= epsilon,
+
+where J(x) = mean_i p_x(c_i) / p_old(c_i) * v_i is the importance-weighted performance over the
+update's episodes (v_i from the performance estimator). scipy's trust-constr solves it with torch
+gradients. While KL(p || mu) > kl_threshold the Cholesky diagonal is bounded below by
+std_lower_bound, which keeps the distribution from collapsing onto a very narrow mu too early.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from pydantic import Field
+from scipy.optimize import BFGS, Bounds, NonlinearConstraint, minimize
+from threadpoolctl import threadpool_limits
+
+from sprlcli.api import (
+    API_VERSION,
+    Curriculum,
+    CurriculumContext,
+    EpisodeBatch,
+    PluginParams,
+    Snapshot,
+)
+from sprlcli.contexts import Atoms, Distribution, Gaussian, GaussianMixture, sample_gaussian_in_box
+from sprlcli.errors import ConfigError
+from sprlcli.estimators import EstimatorParams, build_estimator
+
+LOG_2PI = float(np.log(2 * np.pi))
+SNAPSHOT_SEED = 12345
+
+
+class GSPRLParams(PluginParams):
+    """G-SPRL hyperparameters (paper, Table 1; defaults are the point-mass values)."""
+
+    delta: float = Field(4.0, description="performance threshold delta of J(pi, p) >= delta")
+    epsilon: float = Field(0.25, gt=0, description="KL trust region eps: KL(p_old || p) <= eps")
+    std_lower_bound: list[float] | float | None = Field(
+        None, description="sigma_LB per axis (or one for all); None: no bound"
+    )
+    kl_threshold: float = Field(
+        8000.0, description="D_KL-LB: sigma_LB is enforced while KL(p || mu) > kl_threshold"
+    )
+    estimator: EstimatorParams = Field(default_factory=EstimatorParams)
+    kl_samples: int = Field(
+        1000, ge=10, description="samples from p_old and from mu for a non-Gaussian KL(p || mu)"
+    )
+    atom_std: float = Field(
+        0.01, gt=0, description="std of the narrow Gaussians standing in for a density-free mu"
+    )
+    gtol: float = Field(1e-4, gt=0, description="trust-constr gradient tolerance")
+    xtol: float = Field(1e-6, gt=0, description="trust-constr step tolerance")
+    maxiter: int = Field(200, ge=1, description="trust-constr iteration limit per update")
+    snapshot_samples: int = Field(500, ge=1, description="samples drawn for a snapshot")
+
+
+# --------------------------------------------------------------------------- pure functions
+
+
+def pack(mean: np.ndarray, chol: np.ndarray) -> np.ndarray:
+    """x = [mean, log diag(L), L below the diagonal (row-major)] of N(mean, L L^T)."""
+    d = mean.size
+    rows, cols = np.tril_indices(d, -1)
+    return np.concatenate([mean, np.log(np.diag(chol)), chol[rows, cols]])
+
+
+def unpack(x: torch.Tensor, d: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean, L) from x; the inverse of :func:`pack`, differentiable."""
+    mean = x[:d]
+    chol = torch.diag(torch.exp(x[d : 2 * d]))
+    if d > 1:
+        rows, cols = torch.tril_indices(d, d, -1)
+        chol = chol.index_put((rows, cols), x[2 * d :])
+    return mean, chol
+
+
+def gaussian_log_prob(c: torch.Tensor, mean: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
+    """log N(c | mean, L L^T) for rows of c."""
+    z = torch.linalg.solve_triangular(chol, (c - mean).T, upper=False)
+    logdet = 2.0 * torch.log(torch.diagonal(chol)).sum()
+    return -0.5 * ((z**2).sum(0) + logdet + mean.numel() * LOG_2PI)
+
+
+def gaussian_kl(
+    m0: torch.Tensor, l0: torch.Tensor, m1: torch.Tensor, l1: torch.Tensor
+) -> torch.Tensor:
+    """KL(N(m0, L0 L0^T) || N(m1, L1 L1^T)) in closed form."""
+    m = torch.linalg.solve_triangular(l1, l0, upper=False)
+    z = torch.linalg.solve_triangular(l1, (m1 - m0)[:, None], upper=False)
+    logdet = 2.0 * (torch.log(torch.diagonal(l1)).sum() - torch.log(torch.diagonal(l0)).sum())
+    return 0.5 * ((m**2).sum() + (z**2).sum() - m0.numel() + logdet)
+
+
+def density_target(target: Distribution, atom_std: float, n: int, rng: np.random.Generator):
+    """mu itself where it has a density; otherwise narrow Gaussians of std ``atom_std`` on its
+    atoms (Atoms) or on ``n`` of its samples (any other density-free target)."""
+    if target.has_density:
+        return target
+    if isinstance(target, Atoms):
+        points, weights = target.points, target.weights
+    else:
+        points, weights = target.sample(n, rng), np.full(n, 1.0 / n)
+    cov = atom_std**2 * np.eye(target.dim)
+    return GaussianMixture(weights, [Gaussian(p, cov) for p in points])
+
+
+class SampledKL:
+    """KL(p_x || mu) for a non-Gaussian mu by self-normalised importance sampling.
+
+    Samples come half from p_old and half from mu and are weighted against their mixture
+    (0.5 p_old + 0.5 mu), which covers both where p_x is now and where it is going. Only
+    samples inside the context box count: contexts are only ever played there, and a Gaussian's
+    KL to a box-bounded mu (the maze's uniform) would otherwise be infinite.
+    """
+
+    def __init__(
+        self,
+        mu: Distribution,
+        mean_old: np.ndarray,
+        chol_old: np.ndarray,
+        n: int,
+        rng: np.random.Generator,
+        low: np.ndarray,
+        high: np.ndarray,
+    ) -> None:
+        s_old = mean_old + rng.standard_normal((n, mean_old.size)) @ chol_old.T
+        s = np.concatenate([s_old, mu.sample(n, rng)])
+        s = s[np.all((s >= low) & (s <= high), axis=1)]
+        lp_old = Gaussian(mean_old, chol_old @ chol_old.T).log_prob(s)
+        lp_mu = mu.log_prob(s)
+        keep = np.isfinite(lp_mu)
+        self.samples = torch.as_tensor(s[keep])
+        self.log_mu = torch.as_tensor(lp_mu[keep])
+        self.log_proposal = torch.as_tensor(np.logaddexp(lp_old[keep], lp_mu[keep]) - np.log(2))
+
+    def __call__(self, mean: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
+        lp = gaussian_log_prob(self.samples, mean, chol)
+        w = torch.softmax(lp - self.log_proposal, dim=0)
+        return (w * (lp - self.log_mu)).sum()
+
+
+def kl_to_target_fn(target: Distribution, sampled: SampledKL | None):
+    """A torch function (mean, L) -> KL(N(mean, L L^T) || mu): closed form for a Gaussian mu."""
+    if isinstance(target, Gaussian):
+        m_mu = torch.as_tensor(target.mean)
+        l_mu = torch.as_tensor(target.chol)
+        return lambda m, chol: gaussian_kl(m, chol, m_mu, l_mu)
+    assert sampled is not None
+    return sampled
+
+
+class UpdateProblem:
+    """Objective and constraints of one G-SPRL update as numpy functions with torch gradients.
+
+    Every quantity at a point x is computed once and cached, since trust-constr asks for the
+    objective and each constraint (and their Jacobians) separately at the same x.
+    """
+
+    def __init__(
+        self,
+        contexts: np.ndarray,
+        values: np.ndarray,
+        mean_old: np.ndarray,
+        chol_old: np.ndarray,
+        kl_to_target,
+        maximise_j: bool,
+    ) -> None:
+        self.d = mean_old.size
+        self.c = torch.as_tensor(contexts, dtype=torch.float64)
+        self.v = torch.as_tensor(values, dtype=torch.float64)
+        self.m_old = torch.as_tensor(mean_old, dtype=torch.float64)
+        self.l_old = torch.as_tensor(chol_old, dtype=torch.float64)
+        self.lp_old = gaussian_log_prob(self.c, self.m_old, self.l_old)
+        self.kl_to_target = kl_to_target
+        self.maximise_j = maximise_j
+        self._key: bytes | None = None
+        self._vals: dict[str, tuple[float, np.ndarray]] = {}
+
+    def _eval(self, x: np.ndarray) -> dict[str, tuple[float, np.ndarray]]:
+        key = np.asarray(x, dtype=float).tobytes()
+        if key == self._key:
+            return self._vals
+        xt = torch.tensor(x, dtype=torch.float64, requires_grad=True)
+        mean, chol = unpack(xt, self.d)
+        lp = gaussian_log_prob(self.c, mean, chol)
+        perf = (torch.exp(lp - self.lp_old) * self.v).mean()
+        kl_old = gaussian_kl(self.m_old, self.l_old, mean, chol)
+        outs = {"perf": perf, "kl_old": kl_old}
+        if not self.maximise_j:
+            outs["kl_target"] = self.kl_to_target(mean, chol)
+        vals = {}
+        names = list(outs)
+        for i, name in enumerate(names):
+            (g,) = torch.autograd.grad(outs[name], xt, retain_graph=i < len(names) - 1)
+            vals[name] = (float(outs[name].detach()), g.numpy().copy())
+        self._key, self._vals = key, vals
+        return vals
+
+    def objective(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        if self.maximise_j:
+            f, g = self._eval(x)["perf"]
+            return -f, -g
+        return self._eval(x)["kl_target"]
+
+    def value(self, name: str, x: np.ndarray) -> float:
+        return self._eval(x)[name][0]
+
+    def grad(self, name: str, x: np.ndarray) -> np.ndarray:
+        return self._eval(x)[name][1][None, :]
+
+
+def solve_update(
+    problem: UpdateProblem,
+    x_old: np.ndarray,
+    epsilon: float,
+    delta: float,
+    bounds: Bounds | None,
+    gtol: float,
+    xtol: float,
+    maxiter: int,
+    tol: float = 1e-6,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Solve one update from x_old; returns the accepted x (x_old if rejected) and a log.
+
+    The result is accepted if trust-constr reports success, or if every constraint (and bound)
+    holds at it and the objective is no worse than at x_old.
+    """
+    constraints = [
+        NonlinearConstraint(
+            lambda x: problem.value("kl_old", x),
+            -np.inf,
+            epsilon,
+            jac=lambda x: problem.grad("kl_old", x),
+            hess=BFGS(),
+        )
+    ]
+    if not problem.maximise_j:
+        constraints.append(
+            NonlinearConstraint(
+                lambda x: problem.value("perf", x),
+                delta,
+                np.inf,
+                jac=lambda x: problem.grad("perf", x),
+                hess=BFGS(),
+            )
+        )
+    x0 = x_old if bounds is None else np.clip(x_old, bounds.lb, bounds.ub)
+    f_old = problem.objective(x_old)[0]
+    with warnings.catch_warnings():
+        # trust-constr warns about singular Jacobians / delta_grad == 0 with BFGS on flat steps.
+        warnings.simplefilter("ignore")
+        res = minimize(
+            problem.objective,
+            x0,
+            method="trust-constr",
+            jac=True,
+            hess=BFGS(),
+            constraints=constraints,
+            bounds=bounds,
+            options={"gtol": gtol, "xtol": xtol, "maxiter": maxiter},
+        )
+    x = np.asarray(res.x, dtype=float)
+    kl_old = problem.value("kl_old", x)
+    perf = problem.value("perf", x)
+    kl_ok = kl_old <= epsilon + tol
+    perf_ok = problem.maximise_j or perf >= delta - tol
+    bounds_ok = bounds is None or bool(
+        np.all(x >= bounds.lb - tol) and np.all(x <= bounds.ub + tol)
+    )
+    improved = float(res.fun) <= f_old + tol
+    if res.success:
+        accepted, reason = True, "optimiser converged"
+    elif kl_ok and perf_ok and bounds_ok and improved:
+        accepted, reason = True, f"constraints hold and objective improved ({res.message})"
+    else:
+        failed = [
+            n
+            for n, ok in [
+                ("kl_trust_region", kl_ok),
+                ("performance", perf_ok),
+                ("std_bound", bounds_ok),
+                ("objective_not_worse", improved),
+            ]
+            if not ok
+        ]
+        accepted, reason = False, f"kept old distribution: {res.message}; violated {failed}"
+    log = {
+        "accepted": bool(accepted),
+        "reason": reason,
+        "optimizer_success": bool(res.success),
+        "optimizer_iterations": int(res.nit),
+        "objective_old": float(f_old),
+        "objective_new": float(res.fun),
+        "candidate_kl_old_new": float(kl_old),
+        "candidate_performance": float(perf),
+    }
+    return (x if accepted else x_old.copy()), log
+
+
+# --------------------------------------------------------------------------- the curriculum
+
+
+class GSPRL(Curriculum):
+    """Gaussian self-paced curriculum, updated by eq. (3) with trust-constr."""
+
+    api_version: ClassVar[int] = API_VERSION
+    Params: ClassVar[type[PluginParams]] = GSPRLParams
+    family: ClassVar[str] = "gaussian"
+
+    def __init__(self, params: GSPRLParams, ctx: CurriculumContext) -> None:
+        super().__init__(params, ctx)
+        self.params: GSPRLParams = params
+        init = ctx.initial("gaussian")
+        if not isinstance(init, Gaussian):
+            raise ConfigError(
+                f"g_sprl needs a Gaussian initial distribution, the env gave {type(init).__name__}"
+            )
+        d = ctx.space.dim
+        self.mean = np.asarray(init.mean, dtype=float).copy()
+        self.chol = np.asarray(init.chol, dtype=float).copy()
+        if params.std_lower_bound is None:
+            self.std_lb = None
+        else:
+            lb = np.broadcast_to(np.asarray(params.std_lower_bound, dtype=float), (d,)).copy()
+            if lb.shape != (d,) or np.any(lb <= 0):
+                raise ConfigError(f"std_lower_bound must be {d} positive values, got {lb}")
+            self.std_lb = lb
+        # A density stand-in for mu (built once, from a fixed seed, so it never moves).
+        self.target = density_target(
+            ctx.target, params.atom_std, params.kl_samples, np.random.default_rng(SNAPSHOT_SEED)
+        )
+        self.estimator = build_estimator(params.estimator, ctx)
+        self.delta_reached = False
+        self.n_updates = 0
+
+    # -- distribution
+
+    def distribution(self) -> Gaussian:
+        sp = self.ctx.space
+        return Gaussian(self.mean, self.chol @ self.chol.T, sp.low, sp.high)
+
+    def sample(self, n: int) -> np.ndarray:
+        sp = self.ctx.space
+        c = sample_gaussian_in_box(self.mean, self.chol, n, self.rng, sp.low, sp.high)
+        return sp.project(c)
+
+    def _kl_fn(self, rng: np.random.Generator):
+        sampled = None
+        if not isinstance(self.target, Gaussian):
+            sp = self.ctx.space
+            sampled = SampledKL(
+                self.target, self.mean, self.chol, self.params.kl_samples, rng, sp.low, sp.high
+            )
+        return kl_to_target_fn(self.target, sampled)
+
+    def kl_to_target(self) -> float:
+        """KL(p || mu) of the current distribution (sample-based ones from a fixed seed)."""
+        fn = self._kl_fn(np.random.default_rng(SNAPSHOT_SEED))
+        with torch.no_grad():
+            return float(fn(torch.as_tensor(self.mean), torch.as_tensor(self.chol)))
+
+    # -- loop hooks
+
+    def observe(self, batch: EpisodeBatch) -> None:
+        self.estimator.observe(batch)
+
+    def update(self, batch: EpisodeBatch) -> dict[str, Any]:
+        p = self.params
+        kl_before = self.kl_to_target()
+        if len(batch) == 0:
+            return {
+                "phase": "none",
+                "accepted": False,
+                "reason": "no episodes",
+                "kl_to_target": kl_before,
+            }
+        values = self.estimator.predict(batch.contexts)
+        perf_old = float(np.mean(values))
+        if perf_old >= p.delta:
+            self.delta_reached = True
+        maximise_j = not self.delta_reached
+        bound_active = self.std_lb is not None and kl_before > p.kl_threshold
+        bounds = None
+        x_old = pack(self.mean, self.chol)
+        if bound_active:
+            d = self.mean.size
+            lb = np.full(x_old.size, -np.inf)
+            lb[d : 2 * d] = np.log(self.std_lb)
+            bounds = Bounds(lb, np.full(x_old.size, np.inf))
+        problem = UpdateProblem(
+            batch.contexts, values, self.mean, self.chol, self._kl_fn(self.rng), maximise_j
+        )
+        # Multi-threaded BLAS only adds wake-up latency to this 5-parameter problem.
+        with threadpool_limits(1):
+            x, log = solve_update(
+                problem, x_old, p.epsilon, p.delta, bounds, p.gtol, p.xtol, p.maxiter
+            )
+        kl_step = problem.value("kl_old", x)
+        perf_new = problem.value("perf", x)
+        with torch.no_grad():
+            m, chol = unpack(torch.as_tensor(x), self.mean.size)
+        self.mean, self.chol = m.numpy().copy(), chol.numpy().copy()
+        self.n_updates += 1
+        return {
+            "phase": "maximise_performance" if maximise_j else "interpolate",
+            "delta_reached": bool(self.delta_reached),
+            "performance_old": perf_old,
+            "performance_new": float(perf_new),
+            "kl_old_new": float(kl_step),
+            "std_bound_active": bool(bound_active),
+            "kl_to_target_before": kl_before,
+            "kl_to_target": self.kl_to_target(),
+            "mean": self.mean.tolist(),
+            "std": np.sqrt(np.diag(self.chol @ self.chol.T)).tolist(),
+            **log,
+        }
+
+    def snapshot(self) -> Snapshot:
+        sp = self.ctx.space
+        rng = np.random.default_rng(SNAPSHOT_SEED)
+        c = sample_gaussian_in_box(
+            self.mean, self.chol, self.params.snapshot_samples, rng, sp.low, sp.high
+        )
+        return Snapshot(
+            particles=sp.project(c),
+            extra={"mean": self.mean.copy(), "cov": self.chol @ self.chol.T},
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            **super().state_dict(),
+            "mean": self.mean.copy(),
+            "chol": self.chol.copy(),
+            "delta_reached": self.delta_reached,
+            "n_updates": self.n_updates,
+            "estimator": self.estimator.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.mean = np.asarray(state["mean"], dtype=float).copy()
+        self.chol = np.asarray(state["chol"], dtype=float).copy()
+        self.delta_reached = bool(state["delta_reached"])
+        self.n_updates = int(state["n_updates"])
+        self.estimator.load_state_dict(state["estimator"])

@@ -1,0 +1,344 @@
+"""NP-SPRL: the self-paced objective (3) solved exactly on a grid of context cells.
+
+The context box is cut into N cells (50 per axis in the paper; a finite support is used as is);
+p, q (the previous distribution) and mu become probability vectors over the cells and J(pi, c)
+is evaluated at the cell centres. Eq. (4) gives the optimum for the Lagrange multipliers
+(alpha, eta) of the KL trust region and the performance constraint,
+
+    p ∝ exp((log mu + alpha log q + eta J) / (1 + alpha)),
+
+and (alpha, eta) >= 0 maximise the concave dual
+g = -(1 + alpha) log Z - alpha eps + eta delta. While KL(p || mu) > kl_threshold an entropy lower
+bound H(p) >= H_LB with multiplier omega is added (divisor 1 + alpha + omega, dual + omega H_LB).
+Before delta is first reached, J(pi, p) is maximised under the trust region instead.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import Field
+from scipy.optimize import minimize
+from scipy.special import logsumexp
+from threadpoolctl import threadpool_limits
+
+from sprlcli.api import (
+    API_VERSION,
+    Curriculum,
+    CurriculumContext,
+    EpisodeBatch,
+    PluginParams,
+    Snapshot,
+)
+from sprlcli.contexts import grid_cells
+from sprlcli.estimators import EstimatorParams, build_estimator
+
+LOG_FLOOR = -1000.0  # log-mass floor of empty cells (the paper's exp(-1000)), keeps every KL finite
+HISTOGRAM_SAMPLES = 200_000
+MULTIPLIER_MAX = 1e8
+MIN_ALPHA_MAXIMISE = 1e-8  # the maximise-J phase divides by alpha + omega
+
+
+class NPSPRLParams(PluginParams):
+    """NP-SPRL hyperparameters (paper, Table 1; defaults are the point-mass values)."""
+
+    delta: float = Field(4.0, description="performance threshold delta of J(pi, p) >= delta")
+    epsilon: float = Field(0.25, gt=0, description="KL trust region eps: KL(p || q) <= eps")
+    entropy_lower_bound: float | None = Field(
+        None, description="H_LB on the cells' (discrete) entropy in nats; None: no bound"
+    )
+    kl_threshold: float = Field(
+        1000.0, description="D_KL-LB: H_LB is enforced while KL(p || mu) > kl_threshold"
+    )
+    grid: int | list[int] | None = Field(
+        None, description="cells per axis; None: the env's grid, else 50 (finite supports: as is)"
+    )
+    estimator: EstimatorParams = Field(default_factory=EstimatorParams)
+    tol: float = Field(1e-4, gt=0, description="relative slack when checking the constraints")
+
+
+# --------------------------------------------------------------------------- pure functions
+
+
+def normalise_log(lp: np.ndarray) -> np.ndarray:
+    return lp - logsumexp(lp)
+
+
+def kl(log_p: np.ndarray, log_q: np.ndarray) -> float:
+    """KL(p || q) of two log-probability vectors."""
+    p = np.exp(log_p)
+    return float(np.sum(p * (log_p - log_q)))
+
+
+def entropy(log_p: np.ndarray) -> float:
+    return float(-np.sum(np.exp(log_p) * log_p))
+
+
+def interpolation(
+    log_mu: np.ndarray,
+    log_q: np.ndarray,
+    j: np.ndarray,
+    alpha: float,
+    eta: float,
+    omega: float,
+    maximise_j: bool,
+) -> tuple[np.ndarray, float, float]:
+    """log p of eq. (4) with the entropy multiplier, its log-normaliser log Z and divisor b.
+
+    Interpolate phase: p ∝ exp((log mu + alpha log q + eta J) / (1 + alpha + omega)).
+    Maximise-J phase (no mu term, J's weight fixed to one): p ∝ exp((alpha log q + J) /
+    (alpha + omega)).
+    """
+    if maximise_j:
+        b = alpha + omega
+        s = (alpha * log_q + j) / b
+    else:
+        b = 1.0 + alpha + omega
+        s = (log_mu + alpha * log_q + eta * j) / b
+    log_z = float(logsumexp(s))
+    return s - log_z, log_z, b
+
+
+def dual(
+    y: np.ndarray,
+    log_mu: np.ndarray,
+    log_q: np.ndarray,
+    j: np.ndarray,
+    epsilon: float,
+    delta: float,
+    h_lb: float | None,
+    maximise_j: bool,
+) -> tuple[float, np.ndarray]:
+    """Negative dual -g and its gradient in the multipliers y = [alpha, eta?, omega?].
+
+    g = -b log Z - alpha eps + eta delta + omega H_LB; dg/dalpha = KL(p || q) - eps,
+    dg/deta = delta - p^T J, dg/domega = H_LB - H(p).
+    """
+    alpha, eta, omega = unpack_multipliers(y, h_lb is not None, maximise_j)
+    log_p, log_z, b = interpolation(log_mu, log_q, j, alpha, eta, omega, maximise_j)
+    p = np.exp(log_p)
+    g = -b * log_z - alpha * epsilon
+    grad = [kl(log_p, log_q) - epsilon]
+    if not maximise_j:
+        g += eta * delta
+        grad.append(delta - float(p @ j))
+    if h_lb is not None:
+        g += omega * h_lb
+        grad.append(h_lb - entropy(log_p))
+    return -g, -np.asarray(grad)
+
+
+def unpack_multipliers(
+    y: np.ndarray, has_entropy: bool, maximise_j: bool
+) -> tuple[float, float, float]:
+    alpha = float(y[0])
+    eta = 0.0 if maximise_j else float(y[1])
+    omega = float(y[-1]) if has_entropy else 0.0
+    return alpha, eta, omega
+
+
+def solve_dual(
+    log_mu: np.ndarray,
+    log_q: np.ndarray,
+    j: np.ndarray,
+    epsilon: float,
+    delta: float,
+    h_lb: float | None,
+    maximise_j: bool,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Maximise the dual over the multipliers >= 0 (L-BFGS-B, analytic gradient).
+
+    Everything is evaluated through log-sum-exp, so multipliers of any size are safe; the
+    maximise-J phase keeps alpha >= 1e-8 because it divides by alpha + omega.
+    """
+    n = 1 + (0 if maximise_j else 1) + (1 if h_lb is not None else 0)
+    lo = MIN_ALPHA_MAXIMISE if maximise_j else 0.0
+    bounds = [(lo, MULTIPLIER_MAX)] + [(0.0, MULTIPLIER_MAX)] * (n - 1)
+    y0 = np.ones(n)
+    res = minimize(
+        dual,
+        y0,
+        args=(log_mu, log_q, j, epsilon, delta, h_lb, maximise_j),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=bounds,
+        options={"maxiter": 1000, "ftol": 1e-12, "gtol": 1e-9},
+    )
+    alpha, eta, omega = unpack_multipliers(res.x, h_lb is not None, maximise_j)
+    log_p, _, _ = interpolation(log_mu, log_q, j, alpha, eta, omega, maximise_j)
+    info = {
+        "alpha": alpha,
+        "eta": eta,
+        "omega": omega,
+        "dual_success": bool(res.success),
+        "dual_message": str(res.message),
+        "dual_iterations": int(res.nit),
+    }
+    return log_p, info
+
+
+def check_solution(
+    log_p: np.ndarray,
+    log_q: np.ndarray,
+    j: np.ndarray,
+    epsilon: float,
+    delta: float,
+    h_lb: float | None,
+    maximise_j: bool,
+    tol: float,
+) -> dict[str, bool]:
+    """Which constraints of (3) hold at log p (relative slack ``tol``)."""
+    checks = {"kl_trust_region": kl(log_p, log_q) <= epsilon * (1 + tol) + 1e-8}
+    if not maximise_j:
+        checks["performance"] = float(np.exp(log_p) @ j) >= delta - tol * max(1.0, abs(delta))
+    if h_lb is not None:
+        checks["entropy_bound"] = entropy(log_p) >= h_lb - tol * max(1.0, abs(h_lb))
+    return checks
+
+
+def np_sprl_step(
+    log_mu: np.ndarray,
+    log_q: np.ndarray,
+    j: np.ndarray,
+    epsilon: float,
+    delta: float,
+    h_lb: float | None,
+    maximise_j: bool,
+    tol: float = 1e-4,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """One NP-SPRL update: the new log p and a log of what decided it.
+
+    If the interpolation problem is infeasible (delta out of reach within the trust region and
+    the entropy bound; its dual is then unbounded and the multipliers run to their cap), J is
+    maximised under the remaining constraints instead, the closest feasible choice. A solution
+    that still violates a constraint beyond ``tol`` is rejected and q kept.
+    """
+    phase = "maximise_performance" if maximise_j else "interpolate"
+    log_p, info = solve_dual(log_mu, log_q, j, epsilon, delta, h_lb, maximise_j)
+    checks = check_solution(log_p, log_q, j, epsilon, delta, h_lb, maximise_j, tol)
+    if not maximise_j and not all(checks.values()):
+        failed = [n for n, ok in checks.items() if not ok]
+        log_p, info = solve_dual(log_mu, log_q, j, epsilon, delta, h_lb, True)
+        phase = f"maximise_performance (interpolation infeasible: {', '.join(failed)})"
+        checks = check_solution(log_p, log_q, j, epsilon, delta, h_lb, True, tol)
+    accepted = all(checks.values())
+    if accepted:
+        reason = "closed form at the dual optimum"
+    else:
+        failed = [n for n, ok in checks.items() if not ok]
+        reason = f"kept old distribution: dual solution violates {failed} ({info['dual_message']})"
+    out = {
+        "phase": phase,
+        "accepted": bool(accepted),
+        "reason": reason,
+        "kl_old_new": kl(log_p, log_q),
+        "performance_new": float(np.exp(log_p) @ j),
+        "entropy": entropy(log_p),
+        **info,
+    }
+    return (log_p if accepted else log_q.copy()), out
+
+
+# --------------------------------------------------------------------------- the curriculum
+
+
+class NPSPRL(Curriculum):
+    """Non-parametric (grid) self-paced curriculum, eq. (4) with dual-optimal multipliers."""
+
+    api_version: ClassVar[int] = API_VERSION
+    Params: ClassVar[type[PluginParams]] = NPSPRLParams
+    family: ClassVar[str] = "particles"
+
+    def __init__(self, params: NPSPRLParams, ctx: CurriculumContext) -> None:
+        super().__init__(params, ctx)
+        self.params: NPSPRLParams = params
+        self.centers, self.half_widths, self.cell_volume = grid_cells(ctx.space, params.grid)
+        # mu as is: Atoms targets floor their empty cells at exp(-1000) themselves, while a
+        # density (mu1's narrow Gaussians) keeps its true, much smaller, far-away masses.
+        self.log_mu = normalise_log(ctx.target.cell_log_masses(self.centers, self.cell_volume))
+        self.log_p = self._initial_log_masses(ctx.initial("particles"))
+        self.estimator = build_estimator(params.estimator, ctx)
+        self.delta_reached = False
+        self.n_updates = 0
+
+    def _initial_log_masses(self, init) -> np.ndarray:
+        if init.has_density:
+            lm = init.cell_log_masses(self.centers, self.cell_volume)
+        else:
+            # A histogram of many samples, drawn from a fixed seed so self.rng is untouched.
+            c = init.sample(HISTOGRAM_SAMPLES, np.random.default_rng(0))
+            counts = np.bincount(self._cell_index(c), minlength=len(self.centers)).astype(float)
+            with np.errstate(divide="ignore"):
+                lm = np.log(counts / counts.sum())
+        return normalise_log(np.maximum(lm, LOG_FLOOR))
+
+    def _cell_index(self, c: np.ndarray) -> np.ndarray:
+        """The cell containing each context (nearest centre; finite supports: nearest point)."""
+        sp = self.ctx.space
+        if sp.support is not None:
+            d2 = ((c[:, None, :] - self.centers[None]) ** 2).sum(-1)
+            return np.argmin(d2, axis=1)
+        counts = np.round((sp.high - sp.low) / (2 * self.half_widths)).astype(int)
+        k = np.floor((c - sp.low) / (2 * self.half_widths)).astype(int)
+        k = np.clip(k, 0, counts - 1)
+        return np.ravel_multi_index(tuple(k.T), tuple(counts))
+
+    @property
+    def probs(self) -> np.ndarray:
+        p = np.exp(self.log_p)
+        return p / p.sum()
+
+    def sample(self, n: int) -> np.ndarray:
+        cells = self.rng.choice(len(self.centers), size=n, p=self.probs)
+        offsets = self.rng.uniform(-1.0, 1.0, size=(n, self.centers.shape[1]))
+        return self.ctx.space.clip(self.centers[cells] + offsets * self.half_widths)
+
+    def observe(self, batch: EpisodeBatch) -> None:
+        self.estimator.observe(batch)
+
+    def update(self, batch: EpisodeBatch) -> dict[str, Any]:
+        p = self.params
+        j = self.estimator.predict(self.centers)
+        perf_old = float(self.probs @ j)
+        if perf_old >= p.delta:
+            self.delta_reached = True
+        kl_before = kl(self.log_p, self.log_mu)
+        bound_active = p.entropy_lower_bound is not None and kl_before > p.kl_threshold
+        h_lb = p.entropy_lower_bound if bound_active else None
+        # Multi-threaded BLAS only adds wake-up latency to these tiny problems (10x on 2 cores).
+        with threadpool_limits(1):
+            log_p, info = np_sprl_step(
+                self.log_mu, self.log_p, j, p.epsilon, p.delta, h_lb, not self.delta_reached, p.tol
+            )
+        self.log_p = normalise_log(log_p)
+        self.n_updates += 1
+        return {
+            **info,
+            "delta_reached": bool(self.delta_reached),
+            "performance_old": perf_old,
+            "entropy_bound_active": bool(bound_active),
+            "kl_to_target_before": kl_before,
+            "kl_to_target": kl(self.log_p, self.log_mu),
+            "episodes": len(batch),
+        }
+
+    def snapshot(self) -> Snapshot:
+        probs = self.probs
+        return Snapshot(particles=self.centers.copy(), weights=probs, extra={"probs": probs})
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            **super().state_dict(),
+            "log_p": self.log_p.copy(),
+            "delta_reached": self.delta_reached,
+            "n_updates": self.n_updates,
+            "estimator": self.estimator.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.log_p = np.asarray(state["log_p"], dtype=float).copy()
+        self.delta_reached = bool(state["delta_reached"])
+        self.n_updates = int(state["n_updates"])
+        self.estimator.load_state_dict(state["estimator"])
