@@ -116,21 +116,38 @@ def _as_particles(x: np.ndarray, name: str) -> np.ndarray:
     return x
 
 
+def _barycentric_projection(plan_y: np.ndarray, row: np.ndarray, x: np.ndarray) -> np.ndarray:
+    has_mass = row > _MIN_MASS
+    mapped = np.array(x, dtype=np.float64, copy=True)
+    mapped[has_mass] = plan_y[has_mass] / row[has_mass, None]
+    return mapped
+
+
+def _exact_1d(
+    x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, float]:
+    import ot
+
+    # On a line the optimal plan is the monotone (quantile) coupling: O(N log N) with POT's
+    # 1-D solver, where the network simplex stalls on the massively degenerate LP.
+    plan = ot.emd_1d(x[:, 0], y[:, 0], a, b, metric="sqeuclidean", dense=False).tocsr()
+    coo = plan.tocoo()
+    cost = float(np.sum(coo.data * (x[coo.row, 0] - y[coo.col, 0]) ** 2))
+    return _barycentric_projection(plan @ y, np.asarray(plan.sum(axis=1)).ravel(), x), cost
+
+
 def _exact(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
     import ot
     from scipy.spatial.distance import cdist
 
+    if x.shape[1] == 1:
+        return _exact_1d(x, y, a, b)
     cost = cdist(x, y, "sqeuclidean")
     # POT's default iteration cap (1e5) stops short of optimality beyond ~1000 particles.
     plan, log = ot.emd(a, b, cost, numItermax=max(100_000, 50 * cost.size), log=True)
     if log.get("warning"):
         raise RuntimeError(f"exact OT (ot.emd) did not converge: {log['warning']}")
-    mapped = plan @ y
-    row = plan.sum(axis=1)
-    has_mass = row > _MIN_MASS
-    mapped[has_mass] /= row[has_mass, None]
-    mapped[~has_mass] = x[~has_mass]
-    return mapped, float(np.sum(plan * cost))
+    return _barycentric_projection(plan @ y, plan.sum(axis=1), x), float(np.sum(plan * cost))
 
 
 def _sinkhorn(
@@ -364,7 +381,12 @@ def barycenter(
     if len(dims) != 1:
         raise ValueError(f"particle sets have different dimensions {sorted(dims)}")
     sw = list(set_weights) if set_weights is not None else [None] * len(xs)
-    masses = [_masses(m, len(s), f"weights of set {k}") for k, (s, m) in enumerate(zip(xs, sw))]
+    if len(sw) != len(xs):
+        raise ValueError(f"{len(sw)} set_weights for {len(xs)} particle sets")
+    masses = [
+        _masses(m, len(s), f"weights of set {k}")
+        for k, (s, m) in enumerate(zip(xs, sw, strict=True))
+    ]
     ref = int(np.argmax(w))
     if n is None:
         z, z_mass, skip_ref = xs[ref].copy(), masses[ref], True
@@ -378,10 +400,13 @@ def barycenter(
             # Identical particles get identical images forever; a tiny jitter lets them split.
             z += 1e-3 * src.std(axis=0) * rng.standard_normal(z.shape)
         z_mass, skip_ref = np.full(n, 1.0 / n), False
-    spread = float(np.sqrt(sum(wk * np.sum(s.var(axis=0)) for wk, s in zip(w, xs)))) or 1.0
+    spread = (
+        float(np.sqrt(sum(wk * np.sum(s.var(axis=0)) for wk, s in zip(w, xs, strict=True)))) or 1.0
+    )
     used = resolve_backend(len(z), max(len(s) for s in xs), xs[0].shape[1], backend)
     converged, it = False, 0
-    for it in range(1, max_iter + 1):
+    while it < max_iter:
+        it += 1
         new = np.zeros_like(z)
         for k, s in enumerate(xs):
             if w[k] == 0.0:

@@ -1,0 +1,330 @@
+"""``sprl barycenter``: the W2 barycenter of particle files, as a command.
+
+A plain typer-compatible function; ``cli.py`` registers it with
+``app.command("barycenter")(barycenter)``. Bad input raises :class:`sprlcli.errors.SprlError`
+subclasses (the CLI prints one paragraph and exits with their code); nothing is written
+unless the whole computation succeeded.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+
+from sprlcli import ot as sot
+from sprlcli.errors import ConfigError, UsageError
+from sprlcli.particles_io import (
+    ParticleSet,
+    check_output_path,
+    check_same_dimension,
+    read_particles,
+    umask_mode,
+    write_particles,
+)
+
+PLOT_FORMATS = (".png", ".pdf", ".svg")
+WEIGHT_SUM_TOL = 1e-6
+
+
+def _is_float(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
+def split_inputs_and_weights(
+    inputs: list[Path], weights: list[float] | None
+) -> tuple[list[Path], list[float] | None]:
+    """Let ``--weights 0.3 0.7`` work: click hands the second number over as an input path.
+
+    A trailing input that parses as a number and is not an existing file is a weight.
+    """
+    inputs = list(inputs)
+    extra: list[float] = []
+    while weights is not None and inputs and _is_float(str(inputs[-1])) and not inputs[-1].exists():
+        extra.insert(0, float(str(inputs.pop())))
+    return inputs, (None if weights is None else [*weights, *extra])
+
+
+def check_weights(weights: list[float] | None, k: int) -> np.ndarray:
+    """The barycenter weights w_k: K non-negative numbers summing to one (default 1/K)."""
+    if weights is None:
+        return np.full(k, 1.0 / k)
+    w = np.asarray(weights, dtype=np.float64)
+    if len(w) != k:
+        raise ConfigError(
+            f"--weights: {len(w)} weights given for {k} input files; give one weight per input."
+        )
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ConfigError(f"--weights: weights must be finite and >= 0, got {w.tolist()}.")
+    if abs(w.sum() - 1.0) > WEIGHT_SUM_TOL:
+        raise ConfigError(
+            f"--weights: weights must sum to 1, got {w.tolist()} (sum {w.sum():.9g})."
+        )
+    return w / w.sum()
+
+
+def _moments(x: np.ndarray, masses: np.ndarray | None) -> tuple[list[float], list[float]]:
+    m = np.full(len(x), 1.0 / len(x)) if masses is None else masses
+    mean = m @ x
+    std = np.sqrt(m @ (x - mean) ** 2)
+    return mean.tolist(), std.tolist()
+
+
+def _fmt_vec(v: list[float], shown: int = 4) -> str:
+    body = ", ".join(f"{a:.4g}" for a in v[:shown])
+    return f"[{body}{', ...' if len(v) > shown else ''}]"
+
+
+def draw_plot(
+    path: Path, sets: list[ParticleSet], bary: np.ndarray, weights: np.ndarray, overwrite: bool
+) -> Path:
+    """Inputs and barycenter: 1-D histograms, 2-D scatter, first two dims for d > 2.
+
+    Draws into a temporary file beside ``path`` and returns it; the caller moves it into
+    place once everything else succeeded, so a failure leaves nothing behind.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = bary.shape[1]
+    fig, ax = plt.subplots(figsize=(6, 5))
+    labels = [f"{s.path.name} (w={w:.3g})" for s, w in zip(sets, weights, strict=True)]
+    if d == 1:
+        lo = min(float(s.particles.min()) for s in sets)
+        hi = max(float(s.particles.max()) for s in sets)
+        bins = np.linspace(lo, hi, 50)
+        for s, lab in zip(sets, labels, strict=True):
+            ax.hist(
+                s.particles[:, 0], bins=bins, weights=s.weights, density=True, alpha=0.4, label=lab
+            )
+        ax.hist(
+            bary[:, 0],
+            bins=bins,
+            density=True,
+            histtype="step",
+            lw=2,
+            color="k",
+            label="barycenter",
+        )
+        ax.set_xlabel("x0")
+    else:
+        for s, lab in zip(sets, labels, strict=True):
+            ax.scatter(s.particles[:, 0], s.particles[:, 1], s=4, alpha=0.4, label=lab)
+        ax.scatter(bary[:, 0], bary[:, 1], s=4, c="k", label="barycenter")
+        ax.set_xlabel("x0")
+        ax.set_ylabel("x1")
+        if d > 2:
+            ax.set_title(f"first two of {d} dimensions")
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    check_output_path_plot(path, overwrite)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format=path.suffix.lower().lstrip("."), dpi=120)
+        os.chmod(tmp, umask_mode())
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
+    return Path(tmp)
+
+
+def check_output_path_plot(path: Path, overwrite: bool) -> None:
+    if path.suffix.lower() not in PLOT_FORMATS:
+        raise ConfigError(
+            f"Plot file '{path}': unknown extension {path.suffix!r}; use one of "
+            f"{', '.join(PLOT_FORMATS)}."
+        )
+    if not path.parent.is_dir():
+        raise ConfigError(f"Plot file '{path}': the folder '{path.parent}' does not exist.")
+    if path.exists() and not overwrite:
+        raise ConfigError(f"Plot file '{path}' already exists; pass --overwrite to replace it.")
+
+
+def _render_table(report: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="Wasserstein barycenter")
+    for col in ("input", "weight", "n", "d", "mean", "std", "W2 to barycenter"):
+        table.add_column(col, justify="left" if col in ("input", "mean", "std") else "right")
+    for row in report["inputs"]:
+        table.add_row(
+            row["path"],
+            f"{row['weight']:.4g}",
+            str(row["n"]),
+            str(row["d"]),
+            _fmt_vec(row["mean"]),
+            _fmt_vec(row["std"]),
+            f"{row['w2']:.5g}",
+        )
+    b = report["barycenter"]
+    table.add_row(
+        f"barycenter -> {b['path']}",
+        "",
+        str(b["n"]),
+        str(b["d"]),
+        _fmt_vec(b["mean"]),
+        _fmt_vec(b["std"]),
+        "",
+    )
+    console = Console(file=sys.stdout)
+    console.print(table)
+    s = report["seconds"]
+    console.print(
+        f"backend: {report['backend']}  iterations: {report['iterations']}"
+        f"{'' if report['converged'] else ' (not converged)'}"
+        f"  time: barycenter {s['barycenter']:.3f} s,"
+        f" W2 {s['w2']:.3f} s, total {s['total']:.3f} s"
+    )
+    if report.get("plot"):
+        console.print(f"plot: {report['plot']}{report.get('plot_note', '')}")
+
+
+def barycenter(
+    inputs: Annotated[
+        list[Path],
+        typer.Argument(help="Two or more particle files (.npy, .npz with 'particles', .csv)."),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Output file; format by extension (.npy/.npz/.csv).")
+    ],
+    weights: Annotated[
+        list[float] | None,
+        typer.Option(
+            "--weights",
+            "-w",
+            help="Barycenter weights w_k, one per input, >= 0, summing to 1 "
+            "(--weights 0.3 0.7). Default: equal.",
+        ),
+    ] = None,
+    blur: Annotated[
+        float, typer.Option(help="Sinkhorn blur sqrt(eps), in data units.", min=1e-6)
+    ] = 0.01,
+    scaling: Annotated[
+        float, typer.Option(help="Sinkhorn eps-scaling factor in (0, 1).", min=0.01, max=0.999)
+    ] = 0.9,
+    n: Annotated[
+        int | None,
+        typer.Option(
+            "--n", help="Barycenter particles (default: those of the heaviest input).", min=1
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed for drawing the --n initial particles.")] = 0,
+    backend: Annotated[
+        str, typer.Option(help="OT backend: auto, sinkhorn (GeomLoss) or exact (POT).")
+    ] = "auto",
+    plot: Annotated[
+        Path | None, typer.Option(help="Also draw inputs and barycenter to this .png/.pdf/.svg.")
+    ] = None,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the report as JSON instead of a table.")
+    ] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace existing output files.")] = False,
+) -> None:
+    """Weighted W2 barycenter of particle sets (e.g. two runs' curriculum snapshots)."""
+    t0 = time.perf_counter()
+    inputs, weights = split_inputs_and_weights(inputs, weights)
+    if len(inputs) < 2:
+        raise UsageError(f"barycenter needs at least two input files, got {len(inputs)}.")
+    if backend not in sot.BACKENDS:
+        raise UsageError(f"--backend must be one of {', '.join(sot.BACKENDS)}, got {backend!r}.")
+    w = check_weights(weights, len(inputs))
+    sets = [read_particles(p) for p in inputs]
+    d = check_same_dimension(sets)
+    ref = int(np.argmax(w))
+    out_has_weights = n is None and sets[ref].weights is not None
+    check_output_path(out, overwrite=overwrite, weights=out_has_weights)
+    if plot is not None:
+        check_output_path_plot(plot, overwrite)
+
+    # KeOps prints its notices to stdout; keep stdout for the report (and parseable JSON).
+    with contextlib.redirect_stdout(sys.stderr):
+        tb = time.perf_counter()
+        res = sot.barycenter(
+            [s.particles for s in sets],
+            w,
+            set_weights=[s.weights for s in sets],
+            n=n,
+            rng=np.random.default_rng(seed),
+            backend=backend,
+            blur=blur,
+            scaling=scaling,
+        )
+        t1 = time.perf_counter()
+        dists = [
+            sot.w2(
+                res.particles,
+                s.particles,
+                x_weights=res.weights,
+                y_weights=s.weights,
+                backend=backend,
+                blur=blur,
+                scaling=scaling,
+            )
+            for s in sets
+        ]
+        t2 = time.perf_counter()
+    if not all(math.isfinite(x) for x in dists) or not np.all(np.isfinite(res.particles)):
+        raise ConfigError(
+            "The barycenter computation produced non-finite values; try --backend exact."
+        )
+
+    plot_tmp = None if plot is None else draw_plot(plot, sets, res.particles, w, overwrite)
+    try:
+        write_particles(out, res.particles, res.weights, overwrite=overwrite)
+    except BaseException:
+        if plot_tmp is not None:
+            plot_tmp.unlink(missing_ok=True)
+        raise
+    if plot_tmp is not None:
+        os.replace(plot_tmp, plot)
+    report: dict[str, Any] = {
+        "inputs": [],
+        "barycenter": {"path": str(out), "n": len(res.particles), "d": d},
+        "backend": res.backend,
+        "iterations": res.iterations,
+        "converged": res.converged,
+        "blur": blur,
+        "scaling": scaling,
+    }
+    for s, wk, dist in zip(sets, w, dists, strict=True):
+        mean, std = _moments(s.particles, s.weights)
+        report["inputs"].append(
+            {
+                "path": str(s.path),
+                "weight": float(wk),
+                "n": s.n,
+                "d": s.dim,
+                "mean": mean,
+                "std": std,
+                "w2": dist,
+            }
+        )
+    report["barycenter"]["mean"], report["barycenter"]["std"] = _moments(res.particles, res.weights)
+    if plot is not None:
+        report["plot"] = str(plot)
+        if d > 2:
+            report["plot_note"] = f" (first two of {d} dimensions)"
+    report["seconds"] = {"barycenter": t1 - tb, "w2": t2 - t1, "total": time.perf_counter() - t0}
+    if json_out:
+        sys.stdout.write(json.dumps(report, indent=2) + "\n")
+    else:
+        _render_table(report)

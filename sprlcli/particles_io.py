@@ -1,0 +1,288 @@
+"""Reading and writing weighted particle sets: ``.npy``, ``.npz`` and ``.csv`` files.
+
+One format is shared with the curriculum snapshots ``sprl train`` writes
+(``snapshots/iter_XXXXX.npz`` with key ``particles`` (N, d) and optional ``weights`` (N,)),
+so those files are valid inputs as they are. Any other key in an ``.npz`` is ignored.
+
+- ``.npy``: one (N, d) numeric array (a 1-D array is read as N one-dimensional particles).
+- ``.npz``: key ``particles``, optional key ``weights``.
+- ``.csv``: comma-separated numbers, one particle a row, with or without a header row; a
+  header column named ``weight`` or ``weights`` holds the particle masses.
+
+Pickles are never loaded (``allow_pickle=False``). Every problem raises
+:class:`sprlcli.errors.ConfigError` (exit code 3) with one paragraph naming the file.
+Writes are atomic: a temporary file in the target directory, then ``os.replace``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import tempfile
+import zipfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sprlcli.errors import ConfigError
+
+FORMATS = (".npy", ".npz", ".csv")
+WEIGHT_COLUMNS = ("weight", "weights")
+# Masses written as float64 and normalised may be off by rounding; more is a real mistake.
+WEIGHT_SUM_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class ParticleSet:
+    """Particles (N, d) float64 with optional masses (N,) summing to one, and their source."""
+
+    particles: np.ndarray
+    weights: np.ndarray | None
+    path: Path
+
+    @property
+    def n(self) -> int:
+        return int(self.particles.shape[0])
+
+    @property
+    def dim(self) -> int:
+        return int(self.particles.shape[1])
+
+
+def _fail(path: Path, problem: str) -> ConfigError:
+    return ConfigError(f"Particle file '{path}': {problem}")
+
+
+def _suffix(path: Path) -> str:
+    return path.suffix.lower()
+
+
+def _numeric(arr: np.ndarray, path: Path, what: str) -> np.ndarray:
+    if arr.dtype.kind not in "biuf":
+        raise _fail(
+            path,
+            f"{what} has dtype {arr.dtype}, not a numeric array; save plain float arrays "
+            "(object arrays and pickles are never loaded).",
+        )
+    return np.asarray(arr, dtype=np.float64)
+
+
+def _load_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except ValueError as exc:
+        raise _fail(
+            path,
+            f"cannot be read without unpickling ({exc}); object arrays and pickles are "
+            "refused for safety, save a plain numeric (N, d) array instead.",
+        ) from None
+    except (OSError, EOFError) as exc:
+        raise _fail(path, f"is not a readable .npy file ({exc}).") from None
+    if isinstance(arr, np.lib.npyio.NpzFile):
+        arr.close()
+        raise _fail(path, "is an .npz archive with a .npy name; rename it to .npz.")
+    return _numeric(arr, path, "the array"), None
+
+
+def _load_npz(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if not isinstance(data, np.lib.npyio.NpzFile):
+                raise _fail(path, "is a single .npy array with an .npz name; rename it to .npy.")
+            if "particles" not in data.files:
+                keys = ", ".join(data.files) or "none"
+                raise _fail(
+                    path,
+                    f"has no array named 'particles' (keys: {keys}); save it with "
+                    "np.savez(path, particles=..., weights=...).",
+                )
+            particles = _numeric(data["particles"], path, "'particles'")
+            weights = None
+            if "weights" in data.files:
+                weights = _numeric(data["weights"], path, "'weights'")
+    except ValueError as exc:
+        raise _fail(
+            path,
+            f"holds an array that cannot be read without unpickling ({exc}); object "
+            "arrays and pickles are refused for safety.",
+        ) from None
+    except (OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise _fail(path, f"is not a readable .npz archive ({exc}).") from None
+    return particles, weights
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
+def _load_csv(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise _fail(path, f"cannot be read as UTF-8 text ({exc}).") from None
+    rows = [
+        (i + 1, [c.strip() for c in row])
+        for i, row in enumerate(csv.reader(io.StringIO(text)))
+        if any(c.strip() for c in row)
+    ]
+    header: list[str] | None = None
+    if rows and not all(_is_number(c) for c in rows[0][1]):
+        header = [c.lower() for c in rows.pop(0)[1]]
+    if not rows:
+        raise _fail(path, "contains no particles (no data rows).")
+    width = len(header) if header is not None else len(rows[0][1])
+    values = np.empty((len(rows), width))
+    for r, (line, cells) in enumerate(rows):
+        if len(cells) != width:
+            raise _fail(path, f"line {line} has {len(cells)} columns where {width} were expected.")
+        for c, cell in enumerate(cells):
+            try:
+                values[r, c] = float(cell)
+            except ValueError:
+                raise _fail(
+                    path,
+                    f"line {line}, column {c + 1} holds the non-numeric value {cell!r}; every "
+                    "row after an optional header must be comma-separated numbers.",
+                ) from None
+    weight_cols = [i for i, h in enumerate(header or []) if h in WEIGHT_COLUMNS]
+    if len(weight_cols) > 1:
+        raise _fail(path, "has more than one weight column.")
+    if weight_cols:
+        keep = [i for i in range(width) if i != weight_cols[0]]
+        return values[:, keep], values[:, weight_cols[0]]
+    return values, None
+
+
+def _validate(path: Path, particles: np.ndarray, weights: np.ndarray | None) -> ParticleSet:
+    if particles.ndim == 1:
+        particles = particles[:, None]
+    if particles.ndim != 2:
+        raise _fail(path, f"holds an array of shape {particles.shape}; expected (N, d).")
+    if particles.shape[0] == 0 or particles.shape[1] == 0:
+        raise _fail(path, f"contains no particles (shape {particles.shape}).")
+    bad = ~np.isfinite(particles)
+    if bad.any():
+        row = int(np.argwhere(bad)[0][0])
+        raise _fail(
+            path,
+            f"contains NaN or infinite values ({int(bad.sum())} entries, first in particle "
+            f"{row}); remove or fix them.",
+        )
+    if weights is not None:
+        weights = np.asarray(weights, dtype=np.float64).reshape(-1)
+        n = particles.shape[0]
+        if weights.shape[0] != n:
+            raise _fail(path, f"has {weights.shape[0]} weights for {n} particles.")
+        if not np.all(np.isfinite(weights)):
+            raise _fail(path, "has NaN or infinite weights.")
+        if np.any(weights < 0):
+            raise _fail(path, f"has negative weights (smallest {weights.min():.6g}).")
+        total = float(weights.sum())
+        if abs(total - 1.0) > WEIGHT_SUM_TOL:
+            raise _fail(path, f"has weights that sum to {total:.9g}, not 1.")
+        weights = weights / total
+    return ParticleSet(np.ascontiguousarray(particles), weights, path)
+
+
+def read_particles(path: str | os.PathLike[str]) -> ParticleSet:
+    """Load and validate one particle file (see the module docstring for the formats)."""
+    path = Path(path)
+    if not path.exists():
+        raise _fail(path, "does not exist.")
+    if not path.is_file():
+        raise _fail(path, "is not a regular file.")
+    if path.stat().st_size == 0:
+        raise _fail(path, "is empty (0 bytes).")
+    loaders = {".npy": _load_npy, ".npz": _load_npz, ".csv": _load_csv}
+    loader = loaders.get(_suffix(path))
+    if loader is None:
+        raise _fail(path, f"has an unknown extension; use one of {', '.join(FORMATS)}.")
+    particles, weights = loader(path)
+    return _validate(path, particles, weights)
+
+
+def check_same_dimension(sets: Sequence[ParticleSet]) -> int:
+    """The common dimension d of ``sets``; a ConfigError naming each file's d otherwise."""
+    dims = {s.dim for s in sets}
+    if len(dims) != 1:
+        listing = "; ".join(f"'{s.path}' is {s.dim}-D" for s in sets)
+        raise ConfigError(f"Particle files have different dimensions: {listing}.")
+    return dims.pop()
+
+
+def check_output_path(
+    path: str | os.PathLike[str], *, overwrite: bool, weights: bool = False
+) -> Path:
+    """Refuse an output path before any work: bad extension, missing folder, or existing file.
+
+    ``weights=True`` says masses will be written, which ``.npy`` cannot hold.
+    """
+    path = Path(path)
+    suffix = _suffix(path)
+    if suffix not in FORMATS:
+        raise ConfigError(
+            f"Output file '{path}': unknown extension {path.suffix!r}; use one of "
+            f"{', '.join(FORMATS)}."
+        )
+    if weights and suffix == ".npy":
+        raise ConfigError(
+            f"Output file '{path}': the result has non-uniform particle weights, which .npy "
+            "cannot store; write .npz or .csv instead."
+        )
+    if not path.parent.is_dir():
+        raise ConfigError(f"Output file '{path}': the folder '{path.parent}' does not exist.")
+    if path.exists() and not overwrite:
+        raise ConfigError(f"Output file '{path}' already exists; pass --overwrite to replace it.")
+    return path
+
+
+def umask_mode() -> int:
+    # mkstemp creates 0600 files; give the result the permissions a plain open() would.
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def write_particles(
+    path: str | os.PathLike[str],
+    particles: np.ndarray,
+    weights: np.ndarray | None = None,
+    *,
+    overwrite: bool = False,
+) -> Path:
+    """Write particles (and masses) in the format of ``path``'s extension, atomically."""
+    path = check_output_path(path, overwrite=overwrite, weights=weights is not None)
+    particles = np.asarray(particles, dtype=np.float64)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            suffix = _suffix(path)
+            if suffix == ".npy":
+                np.save(fh, particles, allow_pickle=False)
+            elif suffix == ".npz":
+                arrays = {"particles": particles}
+                if weights is not None:
+                    arrays["weights"] = np.asarray(weights, dtype=np.float64)
+                np.savez(fh, **arrays)
+            else:
+                cols = [f"x{i}" for i in range(particles.shape[1])]
+                table = particles
+                if weights is not None:
+                    cols.append("weight")
+                    table = np.column_stack([particles, weights])
+                np.savetxt(
+                    fh, table, delimiter=",", header=",".join(cols), comments="", fmt="%.17g"
+                )
+        os.chmod(tmp, umask_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
