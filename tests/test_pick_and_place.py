@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import gymnasium as gym
@@ -9,6 +10,7 @@ import gymnasium_robotics
 import mujoco
 import numpy as np
 import pytest
+import yaml
 from gymnasium.utils.env_checker import check_env
 from sprl_envs.pick_and_place import (
     CUBE_JOINT,
@@ -210,3 +212,21 @@ def test_batch_resets_to_contexts_and_steps(tmp_path):
     path = tmp_path / "demo.png"
     plugin.render(str(path), contexts=np.array([[0.0], [1.0], [1.0]]))
     assert path.stat().st_size > 1000
+
+
+def test_sac_trains_one_iteration_end_to_end(sprl, tmp_path):
+    """`sprl train` with the env's defaults (SAC) and WB-SPRL's window estimator, one update."""
+    run = tmp_path / "run"
+    res = sprl(
+        "train", "--env", "pick_and_place", "--curriculum", "wb_sprl", "--iterations", "1",
+        "--steps-per-iteration", "300", "--n-envs", "2", "--set", "train.n_offset=0",
+        "--set", "train.eval_episodes=4", "--out", str(run), "--json",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    final = json.loads(res.stdout.strip().splitlines()[-1])["final"]
+    # p_0 is the end of the demonstration: most of its episodes succeed at once.
+    assert final["episodes"] > 6 and final["train_success_rate"] > 0.3
+    assert "eval_success_rate" in final and "cur_accepted" in final
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["agent"]["name"] == "sac" and cfg["agent"]["params"]["train_freq"] == 5
+    assert cfg["curriculum"]["params"]["estimator"]["kind"] == "window"
