@@ -195,8 +195,10 @@ def solve_beta(
         np.array([0.0, _max_step(g[2], epsilon)]),
         np.array([_max_step(g[0], epsilon), 0.0]),
     ]
-    feasible = [b for b in candidates if ok(b)]
-    start = min(feasible, key=lambda b: _residual(b, g)) if feasible else np.zeros(2)
+    # Lowest objective first; the first feasible one is the best start (one J query usually).
+    candidates.sort(key=lambda b: _residual(b, g))
+    feasible = next(([b] for b in candidates if ok(b)), [])
+    start = feasible[0] if feasible else np.zeros(2)
 
     res = minimize(
         lambda b: _residual(b, g),
