@@ -278,6 +278,7 @@ def test_plugin_declarations(plugin):
     assert plugin.curriculum_defaults("wb_sprl") == {"delta": 0.65, "epsilon": 1.0, "delta_h": 0.9}
     assert plugin.curriculum_defaults("g_sprl") == {"delta": 0.65, "epsilon": 0.25}
     assert plugin.curriculum_defaults("vds")["n_ep"] == 10
+    assert plugin.curriculum_defaults("np_sprl")["grid"] == 50
     obs0 = plugin.initial_observations(np.array([[5.0, 6.0], [0.0, 0.0]]), rng)
     assert obs0.shape == (2, 6) and np.all(obs0[:, 2:4] == 0) and np.all(np.abs(obs0[:, :2]) <= 1)
     np.testing.assert_array_equal(obs0[:, 4:], [[5, 6], [0, 0]])

@@ -298,10 +298,10 @@ class MazeBatchEnv(BatchEnv):
 # --------------------------------------------------------------------------- plugin
 
 
-# The paper's Tables 1 to 3, maze row. NP-SPRL's 50 x 50 grid comes from the context space.
+# The paper's Tables 1 to 3, maze row (and section 5.1's 50 x 50 grid for NP-SPRL).
 _CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
     "g_sprl": {"delta": 0.65, "epsilon": 0.25},
-    "np_sprl": {"delta": 0.65, "epsilon": 0.25},
+    "np_sprl": {"delta": 0.65, "epsilon": 0.25, "grid": 50},
     "wb_sprl": {"delta": 0.65, "epsilon": 1.0, "delta_h": 0.9},
     "currot": {"delta": 0.65, "epsilon": 1.0},
     "alp_gmm": {"p_rand": 0.2, "n_rollout": 100, "s_buffer": 500},
