@@ -1,0 +1,328 @@
+"""GoalGAN (Florensa et al., 2018): a GAN that generates goals of intermediate difficulty.
+
+Each generated goal (context) is played ``rollouts_per_goal`` times; it is labelled "good"
+(a goal of intermediate difficulty, GOID) when its success rate lies in [R_min, R_max] =
+[0.25, 0.75]. After n_rollout labelled goals a least-squares GAN is trained: the
+discriminator D regresses good goals to b = 1 and bad and generated goals to a = -1, the
+generator G pushes D(G(z)) to c = 0. Goals are G(z) + N(0, (delta_noise * range)^2); with
+probability p_success a goal is instead replayed (with the same noise) from the buffer of
+goals already mastered (success rate above R_max). Before any data the GAN is pretrained to
+generate the initial context distribution.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import Field
+from scipy.spatial import cKDTree
+from torch import nn
+
+from sprlcli.api import (
+    API_VERSION,
+    Curriculum,
+    CurriculumContext,
+    EpisodeBatch,
+    PluginParams,
+    Snapshot,
+)
+
+from ._baselines import (
+    SNAPSHOT_SAMPLES,
+    clone_torch_state,
+    snapshot_rng,
+    torch_seed_from,
+    torch_single_thread,
+)
+
+# LSGAN targets of Florensa et al. (eq. 5): bad / generated -> a, good -> b, generator -> c.
+LSGAN_A, LSGAN_B, LSGAN_C = -1.0, 1.0, 1.0
+
+
+def mlp(sizes: Sequence[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class GoalGenerator(nn.Module):
+    """G(z) = center + half_range * tanh(MLP(z)): always inside the context box."""
+
+    def __init__(self, noise_dim: int, layers: Sequence[int], low: np.ndarray, high: np.ndarray):
+        super().__init__()
+        self.net = mlp([noise_dim, *layers, len(low)])
+        self.register_buffer("center", torch.as_tensor((low + high) / 2.0, dtype=torch.float32))
+        self.register_buffer("half_range", torch.as_tensor((high - low) / 2.0, dtype=torch.float32))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.center + self.half_range * torch.tanh(self.net(z))
+
+
+def goid_labels(success_rates: np.ndarray, r_min: float, r_max: float) -> np.ndarray:
+    """y = 1 for goals of intermediate difficulty, R_min <= success rate <= R_max."""
+    return ((success_rates >= r_min) & (success_rates <= r_max)).astype(float)
+
+
+def lsgan_discriminator_loss(
+    d_real: torch.Tensor, labels: torch.Tensor, d_fake: torch.Tensor
+) -> torch.Tensor:
+    """E[y (D(x) - b)^2 + (1 - y)(D(x) - a)^2] + E_z[(D(G(z)) - a)^2]."""
+    real = labels * (d_real - LSGAN_B) ** 2 + (1.0 - labels) * (d_real - LSGAN_A) ** 2
+    return real.mean() + ((d_fake - LSGAN_A) ** 2).mean()
+
+
+def lsgan_generator_loss(d_fake: torch.Tensor) -> torch.Tensor:
+    """E_z[(D(G(z)) - c)^2]."""
+    return ((d_fake - LSGAN_C) ** 2).mean()
+
+
+def train_lsgan(
+    generator: nn.Module,
+    discriminator: nn.Module,
+    g_opt: torch.optim.Optimizer,
+    d_opt: torch.optim.Optimizer,
+    goals: np.ndarray,
+    labels: np.ndarray,
+    steps: int,
+    batch_size: int,
+    noise_dim: int,
+    rng: np.random.Generator,
+) -> tuple[float, float]:
+    """``steps`` alternating discriminator / generator steps on minibatches drawn (with
+    numpy randomness, so torch's global RNG is never used) from the labelled goals."""
+    with torch_single_thread():
+        return _train_lsgan(
+            generator, discriminator, g_opt, d_opt, goals, labels, steps, batch_size, noise_dim, rng
+        )
+
+
+def _train_lsgan(
+    generator, discriminator, g_opt, d_opt, goals, labels, steps, batch_size, noise_dim, rng
+) -> tuple[float, float]:
+    x_all = torch.as_tensor(goals, dtype=torch.float32)
+    y_all = torch.as_tensor(labels, dtype=torch.float32)
+    d_loss = g_loss = torch.tensor(0.0)
+    for _ in range(steps):
+        idx = torch.as_tensor(rng.integers(len(x_all), size=batch_size))
+        z = torch.as_tensor(rng.standard_normal((batch_size, noise_dim)), dtype=torch.float32)
+        with torch.no_grad():
+            fake = generator(z)
+        d_loss = lsgan_discriminator_loss(
+            discriminator(x_all[idx]).squeeze(-1), y_all[idx], discriminator(fake).squeeze(-1)
+        )
+        d_opt.zero_grad()
+        d_loss.backward()
+        d_opt.step()
+        z = torch.as_tensor(rng.standard_normal((batch_size, noise_dim)), dtype=torch.float32)
+        g_loss = lsgan_generator_loss(discriminator(generator(z)).squeeze(-1))
+        g_opt.zero_grad()
+        g_loss.backward()
+        g_opt.step()
+    return float(d_loss.detach()), float(g_loss.detach())
+
+
+class GoalGAN(Curriculum):
+    """Least-squares GoalGAN with GOID labels and a success-buffer replay."""
+
+    api_version = API_VERSION
+
+    class Params(PluginParams):
+        delta_noise: float = Field(
+            0.1, ge=0.0, description="delta_noise: goal noise std as a share of the box range"
+        )
+        n_rollout: int = Field(200, ge=1, description="n_rollout: labelled goals per GAN training")
+        p_success: float = Field(
+            0.3, ge=0.0, le=1.0, description="p_success: share of goals replayed from the buffer"
+        )
+        rollouts_per_goal: int = Field(2, ge=1, description="episodes per goal for its label")
+        r_min: float = Field(0.25, ge=0.0, le=1.0, description="R_min: lower GOID success rate")
+        r_max: float = Field(0.75, ge=0.0, le=1.0, description="R_max: upper GOID success rate")
+        generator_layers: list[int] = Field([256, 256], description="generator hidden sizes")
+        discriminator_layers: list[int] = Field(
+            [128, 128], description="discriminator hidden sizes"
+        )
+        noise_dim: int | None = Field(None, ge=1, description="size of z (default: context dim)")
+        gan_steps: int = Field(250, ge=1, description="GAN training steps per update")
+        pretrain_steps: int = Field(500, ge=0, description="GAN steps of the pretraining")
+        pretrain_samples: int = Field(1000, ge=1, description="initial contexts to pretrain on")
+        batch_size: int = Field(64, ge=1, description="GAN minibatch size")
+        lr: float = Field(1e-3, gt=0.0, description="RMSprop learning rate of both networks")
+        buffer_distance: float = Field(
+            0.01,
+            ge=0.0,
+            description="min distance (share of the box diagonal) between buffer goals",
+        )
+        value: Literal["success"] = Field(
+            "success", description="episode value labelled: GoalGAN labels success rates"
+        )
+
+    def __init__(self, params: Params, ctx: CurriculumContext) -> None:
+        super().__init__(params, ctx)
+        self.params: GoalGAN.Params = params
+        space = ctx.space
+        self.range = space.high - space.low
+        self.noise_dim = params.noise_dim or space.dim
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(torch_seed_from(self.rng))
+            self.generator = GoalGenerator(
+                self.noise_dim, params.generator_layers, space.low, space.high
+            )
+            self.discriminator = mlp([space.dim, *params.discriminator_layers, 1])
+        self.g_opt = torch.optim.RMSprop(self.generator.parameters(), lr=params.lr)
+        self.d_opt = torch.optim.RMSprop(self.discriminator.parameters(), lr=params.lr)
+        self.success_buffer = np.zeros((0, space.dim))
+        self.queue: list[np.ndarray] = []  # goals still to hand out (each rollouts_per_goal times)
+        self.pending: dict[tuple, list[float]] = {}  # goal -> successes so far
+        self.goals: list[np.ndarray] = []  # labelled goals since the last GAN training
+        self.labels: list[float] = []
+        self.n_trainings = 0
+        self._log: list[dict[str, Any]] = []
+        if params.pretrain_steps > 0:
+            init = ctx.initial("particles").sample(params.pretrain_samples, self.rng)
+            train_lsgan(
+                self.generator,
+                self.discriminator,
+                self.g_opt,
+                self.d_opt,
+                space.project(init),
+                np.ones(len(init)),
+                params.pretrain_steps,
+                params.batch_size,
+                self.noise_dim,
+                self.rng,
+            )
+
+    # ------------------------------------------------------------------ sampling
+    def _new_goals(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n goals: success-buffer replays (probability p_success) or G(z), plus noise."""
+        p = self.params
+        z = torch.as_tensor(rng.standard_normal((n, self.noise_dim)), dtype=torch.float32)
+        with torch.no_grad(), torch_single_thread():
+            goals = self.generator(z).numpy().astype(float)
+        if len(self.success_buffer):
+            replay = rng.random(n) < p.p_success
+            if replay.any():
+                goals[replay] = self.success_buffer[
+                    rng.integers(len(self.success_buffer), size=int(replay.sum()))
+                ]
+        goals = goals + rng.standard_normal(goals.shape) * (p.delta_noise * self.range)
+        return self.ctx.space.project(goals)
+
+    def sample(self, n: int) -> np.ndarray:
+        out = []
+        while len(out) < n:
+            if not self.queue:
+                fresh = self._new_goals(max(1, n - len(out)), self.rng)
+                for g in fresh:
+                    self.queue.extend([g.copy() for _ in range(self.params.rollouts_per_goal)])
+            out.append(self.queue.pop(0))
+        return np.stack(out)
+
+    # ------------------------------------------------------------------ learning
+    @staticmethod
+    def _key(c: np.ndarray) -> tuple:
+        return tuple(np.round(np.asarray(c, dtype=float), 9).tolist())
+
+    def observe(self, batch: EpisodeBatch) -> None:
+        p = self.params
+        for c, s in zip(batch.contexts, batch.successes, strict=True):
+            key = self._key(c)
+            runs = self.pending.setdefault(key, [])
+            runs.append(float(s))
+            if len(runs) < p.rollouts_per_goal:
+                continue
+            del self.pending[key]
+            rate = float(np.mean(runs))
+            goal = np.asarray(c, dtype=float)
+            self.goals.append(goal)
+            self.labels.append(float(goid_labels(np.array([rate]), p.r_min, p.r_max)[0]))
+            if rate > p.r_max:
+                self._add_success(goal)
+            if len(self.goals) >= p.n_rollout:
+                self._train()
+
+    def _add_success(self, goal: np.ndarray) -> None:
+        min_dist = self.params.buffer_distance * float(np.linalg.norm(self.range))
+        if len(self.success_buffer):
+            dist, _ = cKDTree(self.success_buffer).query(goal, k=1)
+            if dist <= min_dist:
+                return
+        self.success_buffer = np.concatenate([self.success_buffer, goal[None]])
+
+    def _train(self) -> None:
+        p = self.params
+        labels = np.asarray(self.labels)
+        entry: dict[str, Any] = {"goals": len(labels), "good": int(labels.sum()), "trained": False}
+        # Without a single good goal the discriminator would only learn "everything is bad".
+        if labels.any():
+            d_loss, g_loss = train_lsgan(
+                self.generator,
+                self.discriminator,
+                self.g_opt,
+                self.d_opt,
+                np.stack(self.goals),
+                labels,
+                p.gan_steps,
+                p.batch_size,
+                self.noise_dim,
+                self.rng,
+            )
+            entry.update(trained=True, d_loss=d_loss, g_loss=g_loss)
+            self.n_trainings += 1
+        self._log.append(entry)
+        self.goals, self.labels = [], []
+
+    def update(self, batch: EpisodeBatch) -> dict[str, Any]:
+        log, self._log = self._log, []
+        return {
+            "trainings": log,
+            "labelled_since_training": len(self.goals),
+            "pending_goals": len(self.pending),
+            "success_buffer": int(len(self.success_buffer)),
+        }
+
+    # ------------------------------------------------------------------ io
+    def snapshot(self) -> Snapshot:
+        return Snapshot(
+            particles=self._new_goals(SNAPSHOT_SAMPLES, snapshot_rng()),
+            extra={"success_buffer": self.success_buffer.copy()},
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state.update(
+            generator=clone_torch_state(self.generator.state_dict()),
+            discriminator=clone_torch_state(self.discriminator.state_dict()),
+            g_opt=clone_torch_state(self.g_opt.state_dict()),
+            d_opt=clone_torch_state(self.d_opt.state_dict()),
+            success_buffer=self.success_buffer.copy(),
+            queue=[g.copy() for g in self.queue],
+            pending={k: list(v) for k, v in self.pending.items()},
+            goals=[g.copy() for g in self.goals],
+            labels=list(self.labels),
+            n_trainings=self.n_trainings,
+            log=list(self._log),
+        )
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.generator.load_state_dict(clone_torch_state(state["generator"]))
+        self.discriminator.load_state_dict(clone_torch_state(state["discriminator"]))
+        self.g_opt.load_state_dict(clone_torch_state(state["g_opt"]))
+        self.d_opt.load_state_dict(clone_torch_state(state["d_opt"]))
+        self.success_buffer = np.array(state["success_buffer"], dtype=float).reshape(
+            -1, self.ctx.space.dim
+        )
+        self.queue = [np.array(g, dtype=float) for g in state["queue"]]
+        self.pending = {tuple(k): list(v) for k, v in state["pending"].items()}
+        self.goals = [np.array(g, dtype=float) for g in state["goals"]]
+        self.labels = list(state["labels"])
+        self.n_trainings = int(state["n_trainings"])
+        self._log = list(state["log"])

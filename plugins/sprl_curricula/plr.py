@@ -1,0 +1,248 @@
+"""Prioritized Level Replay (Jiang et al., 2021) for continuous contexts.
+
+New levels (contexts) are drawn uniformly; with probability p a level is replayed from a
+bounded buffer instead, drawn from P = (1 - rho) P_S + rho P_C: P_S ranks the levels by
+score S (h = 1 / rank, P_S ∝ h^(1 / beta)) and P_C favours levels not sampled for long
+(staleness). A level's score is its last episode's mean positive value loss,
+mean_t max(A_t, 0) with A_t the GAE advantages from the agent's critic V(s).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from sprlcli.api import (
+    API_VERSION,
+    Curriculum,
+    CurriculumContext,
+    EpisodeBatch,
+    PluginParams,
+    Snapshot,
+)
+
+from ._baselines import SNAPSHOT_SAMPLES, snapshot_rng
+
+
+def gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    next_values: np.ndarray,
+    terminal: np.ndarray,
+    gamma: float,
+    lam: float,
+) -> np.ndarray:
+    """Generalised advantage estimates A_t of one episode (delta_t summed with (gamma lam)^k)."""
+    deltas = rewards + gamma * next_values * (1.0 - terminal) - values
+    adv = np.zeros_like(deltas)
+    acc = 0.0
+    for t in range(len(deltas) - 1, -1, -1):
+        acc = deltas[t] + gamma * lam * (1.0 - terminal[t]) * acc
+        adv[t] = acc
+    return adv
+
+
+def positive_value_loss(advantages: np.ndarray) -> float:
+    """PLR's score: the mean of the positive part of the advantages."""
+    return float(np.mean(np.clip(advantages, 0.0, None))) if len(advantages) else 0.0
+
+
+def rank_probabilities(scores: np.ndarray, beta: float) -> np.ndarray:
+    """P_S(l_i) ∝ (1 / rank(S_i))^(1 / beta), rank 1 for the highest score."""
+    order = np.argsort(-scores, kind="stable")
+    ranks = np.empty(len(scores))
+    ranks[order] = np.arange(1, len(scores) + 1)
+    h = (1.0 / ranks) ** (1.0 / beta)
+    return h / h.sum()
+
+
+def staleness_probabilities(last_sampled: np.ndarray, now: int) -> np.ndarray:
+    """P_C(l_i) = (c - C_i) / sum_j (c - C_j); uniform when every level is fresh."""
+    stale = np.clip(now - last_sampled, 0, None).astype(float)
+    if stale.sum() <= 0:
+        return np.full(len(stale), 1.0 / len(stale))
+    return stale / stale.sum()
+
+
+def replay_probabilities(
+    scores: np.ndarray, last_sampled: np.ndarray, now: int, beta: float, rho: float
+) -> np.ndarray:
+    """P_replay = (1 - rho) P_S + rho P_C."""
+    return (1.0 - rho) * rank_probabilities(scores, beta) + rho * staleness_probabilities(
+        last_sampled, now
+    )
+
+
+class PLR(Curriculum):
+    """Prioritized level replay over a bounded buffer of continuous contexts."""
+
+    api_version = API_VERSION
+    needs_transitions = True
+
+    class Params(PluginParams):
+        rho: float = Field(0.3, ge=0.0, le=1.0, description="rho: staleness share of P_replay")
+        beta: float = Field(0.3, gt=0.0, description="beta: temperature of the rank prioritisation")
+        p: float = Field(0.7, ge=0.0, le=1.0, description="p: replay probability")
+        buffer_size: int = Field(100, ge=1, description="levels kept in the replay buffer")
+        min_fill: int | None = Field(
+            None, ge=1, description="levels needed before replay starts (default: buffer_size)"
+        )
+        lam: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda of the score")
+
+    def __init__(self, params: Params, ctx: CurriculumContext) -> None:
+        super().__init__(params, ctx)
+        self.params: PLR.Params = params
+        d = ctx.space.dim
+        self.levels = np.zeros((0, d))
+        self.scores = np.zeros(0)
+        self.last_sampled = np.zeros(0, dtype=np.int64)
+        self.clock = 0  # levels sampled so far: the staleness clock c
+        self.n_replayed = 0
+        self.n_new = 0
+        self._episodes: dict[int, dict[str, list]] = {}  # per env slot, the running episode
+        self._scored: list[float] = []
+
+    # ------------------------------------------------------------------ sampling
+    @property
+    def _min_fill(self) -> int:
+        p = self.params
+        return min(p.buffer_size, p.min_fill if p.min_fill is not None else p.buffer_size)
+
+    def _replay_ready(self) -> bool:
+        return len(self.levels) >= self._min_fill
+
+    def sample(self, n: int) -> np.ndarray:
+        p = self.params
+        out = np.empty((n, self.ctx.space.dim))
+        for k in range(n):
+            self.clock += 1
+            if self._replay_ready() and self.rng.random() < p.p:
+                probs = replay_probabilities(
+                    self.scores, self.last_sampled, self.clock, p.beta, p.rho
+                )
+                i = int(self.rng.choice(len(probs), p=probs))
+                self.last_sampled[i] = self.clock
+                out[k] = self.levels[i]
+                self.n_replayed += 1
+            else:
+                out[k] = self.ctx.space.uniform(1, self.rng)[0]
+                self.n_new += 1
+        return out
+
+    # ------------------------------------------------------------------ scoring
+    def observe_transitions(self, obs, actions, rewards, next_obs, dones, contexts) -> None:
+        finished = []
+        for i in range(len(dones)):
+            ep = self._episodes.setdefault(i, {"obs": [], "rew": [], "next": []})
+            ep["obs"].append(np.asarray(obs[i], dtype=np.float32))
+            ep["rew"].append(float(rewards[i]))
+            ep["next"].append(np.asarray(next_obs[i], dtype=np.float32))
+            if dones[i]:
+                finished.append((i, np.asarray(contexts[i], dtype=float)))
+        if finished:
+            self._score_episodes(finished)
+
+    def _score_episodes(self, finished: list[tuple[int, np.ndarray]]) -> None:
+        if self.ctx.value_fn is None:
+            raise RuntimeError("PLR needs the agent's critic: CurriculumContext.value_fn is None")
+        eps = [self._episodes.pop(i) for i, _ in finished]
+        lengths = [len(e["rew"]) for e in eps]
+        # One critic call for every state of every finished episode.
+        states = np.concatenate([np.stack(e["obs"]) for e in eps])
+        finals = np.stack([e["next"][-1] for e in eps])
+        v = np.asarray(self.ctx.value_fn(np.concatenate([states, finals])), dtype=float).reshape(-1)
+        v_states, v_finals = v[: len(states)], v[len(states) :]
+        horizon = self.ctx.extras.get("horizon")
+        start = 0
+        for (_, context), e, n, v_last in zip(finished, eps, lengths, v_finals, strict=True):
+            values = v_states[start : start + n]
+            start += n
+            # An episode cut by the time limit bootstraps from V(s_T); one that terminated does
+            # not. Without a known horizon every end counts as a termination.
+            truncated = horizon is not None and n >= int(horizon)
+            next_values = np.append(values[1:], v_last if truncated else 0.0)
+            terminal = np.zeros(n)
+            terminal[-1] = 0.0 if truncated else 1.0
+            adv = gae(
+                np.asarray(e["rew"]), values, next_values, terminal, self.ctx.gamma, self.params.lam
+            )
+            self._add_level(context, positive_value_loss(adv))
+
+    def _add_level(self, context: np.ndarray, score: float) -> None:
+        self._scored.append(score)
+        if len(self.levels):
+            tol = 1e-6 * (self.ctx.space.high - self.ctx.space.low)
+            same = np.all(np.abs(self.levels - context) <= tol, axis=1)
+            if same.any():
+                self.scores[np.argmax(same)] = score
+                return
+        if len(self.levels) < self.params.buffer_size:
+            self.levels = np.concatenate([self.levels, context[None]])
+            self.scores = np.append(self.scores, score)
+            self.last_sampled = np.append(self.last_sampled, self.clock)
+            return
+        worst = int(np.argmin(self.scores))
+        if score > self.scores[worst]:
+            self.levels[worst] = context
+            self.scores[worst] = score
+            self.last_sampled[worst] = self.clock
+
+    def update(self, batch: EpisodeBatch) -> dict[str, Any]:
+        scored, self._scored = self._scored, []
+        out = {
+            "buffer": int(len(self.levels)),
+            "replaying": self._replay_ready(),
+            "episodes_scored": len(scored),
+            "mean_new_score": float(np.mean(scored)) if scored else None,
+            "buffer_score_mean": float(self.scores.mean()) if len(self.scores) else None,
+            "buffer_score_max": float(self.scores.max()) if len(self.scores) else None,
+            "replayed": self.n_replayed,
+            "new": self.n_new,
+        }
+        self.n_replayed = self.n_new = 0
+        return out
+
+    # ------------------------------------------------------------------ io
+    def snapshot(self) -> Snapshot:
+        """Samples of the current mixture (1 - p) uniform + p P_replay, staleness frozen."""
+        rng = snapshot_rng()
+        p = self.params
+        out = self.ctx.space.uniform(SNAPSHOT_SAMPLES, rng)
+        extra: dict[str, np.ndarray] = {"levels": self.levels.copy(), "scores": self.scores.copy()}
+        if self._replay_ready():
+            probs = replay_probabilities(self.scores, self.last_sampled, self.clock, p.beta, p.rho)
+            replay = rng.random(SNAPSHOT_SAMPLES) < p.p
+            out[replay] = self.levels[rng.choice(len(probs), size=int(replay.sum()), p=probs)]
+            extra["replay_probabilities"] = probs
+        return Snapshot(particles=out, extra=extra)
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state.update(
+            levels=self.levels.copy(),
+            scores=self.scores.copy(),
+            last_sampled=self.last_sampled.copy(),
+            clock=self.clock,
+            n_replayed=self.n_replayed,
+            n_new=self.n_new,
+            episodes={
+                i: {k: [np.array(x) for x in v] if k != "rew" else list(v) for k, v in e.items()}
+                for i, e in self._episodes.items()
+            },
+            scored=list(self._scored),
+        )
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.levels = np.array(state["levels"], dtype=float).reshape(-1, self.ctx.space.dim)
+        self.scores = np.array(state["scores"], dtype=float)
+        self.last_sampled = np.array(state["last_sampled"], dtype=np.int64)
+        self.clock = int(state["clock"])
+        self.n_replayed, self.n_new = int(state["n_replayed"]), int(state["n_new"])
+        self._episodes = {
+            int(i): {k: list(v) for k, v in e.items()} for i, e in state["episodes"].items()
+        }
+        self._scored = list(state["scored"])

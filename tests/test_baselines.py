@@ -1,0 +1,379 @@
+"""Baseline curricula (ALP-GMM, ACL, GoalGAN, PLR, VDS) driven by synthetic episodes.
+
+No RL: a known J(c) on the 2-D point-mass box [-4, 4] x [0.5, 8] has a learnable region
+where performance improves over time (or with practice) and is flat elsewhere; each method
+must move its sampling where its own criterion says (progress, intermediate difficulty,
+value loss, ensemble disagreement), and must resume exactly from its state_dict.
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+from sprl_curricula.acl import ACL, cell_of, exp3s_policy, exp3s_update, normalise_min_max
+from sprl_curricula.alp_gmm import ALPGMM, absolute_learning_progress, component_probabilities
+from sprl_curricula.goal_gan import GoalGAN, goid_labels
+from sprl_curricula.plr import PLR, gae, positive_value_loss, rank_probabilities
+from sprl_curricula.vds import VDS, QEnsemble, disagreement_probabilities, train_q_ensemble
+
+from sprlcli.api import CurriculumContext, EpisodeBatch
+from sprlcli.contexts import ContextSpace, Uniform
+
+SPACE = ContextSpace(low=np.array([-4.0, 0.5]), high=np.array([4.0, 8.0]), names=("pos", "width"))
+REGION_LO, REGION_HI = np.array([1.0, 5.0]), np.array([3.0, 7.0])  # 4 / 60 of the box
+
+
+def in_region(c: np.ndarray) -> np.ndarray:
+    return np.all((c >= REGION_LO) & (c <= REGION_HI), axis=1)
+
+
+def make_ctx(seed: int, **kw) -> CurriculumContext:
+    return CurriculumContext(
+        space=SPACE,
+        target=Uniform(SPACE.low, SPACE.high),
+        initial=lambda family: Uniform(SPACE.low, SPACE.high),
+        rng=np.random.default_rng(seed),
+        gamma=0.95,
+        **kw,
+    )
+
+
+def episodes(contexts: np.ndarray, values: np.ndarray, successes=None) -> EpisodeBatch:
+    n = len(contexts)
+    succ = values > 0.5 if successes is None else successes
+    return EpisodeBatch(
+        contexts=contexts,
+        discounted_returns=values,
+        returns=values,
+        successes=np.asarray(succ, dtype=bool),
+        lengths=np.full(n, 100),
+    )
+
+
+def step(cur, contexts, values, successes=None) -> dict:
+    batch = episodes(contexts, values, successes)
+    cur.observe(batch)
+    return cur.update(batch)
+
+
+# --------------------------------------------------------------------------- ALP-GMM
+
+
+def test_alp_is_distance_to_nearest_previous_value():
+    hist_c = np.array([[0.0, 1.0], [3.0, 3.0]])
+    hist_v = np.array([1.0, 5.0])
+    c = np.array([[2.9, 3.0], [0.1, 1.0], [0.1, 1.05]])
+    v = np.array([2.0, 1.5, 4.0])
+    # nearest previous: hist[1], hist[0], then the batch's own second episode
+    np.testing.assert_allclose(absolute_learning_progress(c, v, hist_c, hist_v), [3.0, 0.5, 2.5])
+    assert absolute_learning_progress(c[:1], v[:1], np.zeros((0, 2)), np.zeros(0))[0] == 0.0
+    np.testing.assert_allclose(component_probabilities(np.array([0.0, 1.0, 3.0])), [0, 0.25, 0.75])
+
+
+def drive_alp_gmm(cur: ALPGMM, iterations: int, start: int = 0) -> list[dict]:
+    infos = []
+    for it in range(start, start + iterations):
+        c = cur.sample(40)
+        # Performance in the region rises over 30 iterations; elsewhere it never moves.
+        j = np.where(in_region(c), 5.0 * min(1.0, it / 30), 0.0)
+        infos.append(step(cur, c, j))
+    return infos
+
+
+def test_alp_gmm_concentrates_on_progress():
+    cur = ALPGMM(ALPGMM.Params(), make_ctx(0))
+    infos = drive_alp_gmm(cur, 20)
+    assert infos[1]["bootstrapping"] and not infos[-1]["bootstrapping"]
+    assert any(f["k"] >= 2 for info in infos for f in info["fits"])
+    frac = in_region(cur.sample(2000)).mean()
+    # uniform: 0.067; p_rand = 0.2 caps it near 0.8
+    assert frac > 0.5
+    snap = cur.snapshot()
+    assert SPACE.contains(snap.particles).all() and in_region(snap.particles).mean() > 0.5
+
+
+# --------------------------------------------------------------------------- ACL
+
+
+def test_exp3s_pieces():
+    w = np.zeros(4)
+    pi = exp3s_policy(w, 0.2)
+    np.testing.assert_allclose(pi, 0.25)
+    w2 = exp3s_update(w, 2, 1.0, pi, eta=0.1, alpha=0.01)
+    assert np.argmax(w2) == 2 and np.allclose(np.delete(w2, 2), w2[0])
+    w3 = exp3s_update(w, 2, -1.0, pi, eta=0.1, alpha=0.01)
+    assert np.argmin(w3) == 2
+    assert normalise_min_max(2.0, 0.0, 4.0) == 0.0 and normalise_min_max(4.0, 0.0, 4.0) == 1.0
+    assert normalise_min_max(1.0, 1.0, 1.0) == 0.0
+
+
+def test_acl_concentrates_on_cells_with_progress():
+    cur = ACL(ACL.Params(grid=8), make_ctx(0))  # the paper's eta = 0.01, eps = 0.2
+    region_cells = in_region(cur.centers)
+    assert region_cells.sum() == 4
+    practice = np.zeros(len(cur.centers))
+    fracs = []
+    for _ in range(20):
+        c = cur.sample(40)
+        arms = cell_of(c, cur.centers)
+        j = np.zeros(len(c))
+        for i, a in enumerate(arms):
+            # Every play of a learnable cell improves it a little (mastered after 100 plays).
+            practice[a] += region_cells[a]
+            j[i] = min(5.0, 0.05 * practice[a])
+        info = step(cur, c, j)
+        fracs.append(region_cells[arms].mean())
+    assert info["bandit_updates"] > 0 and info["alp_max"] > 0
+    assert cur.policy()[region_cells].sum() > 0.4  # 4 of 64 cells: 0.0625 when uniform
+    assert np.mean(fracs[-5:]) > 0.4
+    samples = cur.sample(500)
+    assert SPACE.contains(samples).all()
+
+
+# --------------------------------------------------------------------------- GoalGAN
+
+
+def goid_region(c: np.ndarray) -> np.ndarray:
+    return (c[:, 0] > 0) & (c[:, 1] > 4)
+
+
+def small_gan_params(**kw) -> GoalGAN.Params:
+    base = dict(
+        generator_layers=[32, 32],
+        discriminator_layers=[32, 32],
+        n_rollout=50,
+        gan_steps=150,
+        pretrain_steps=100,
+        rollouts_per_goal=4,
+    )
+    return GoalGAN.Params(**{**base, **kw})
+
+
+def drive_goal_gan(cur: GoalGAN, iterations: int, env_rng: np.random.Generator) -> list[dict]:
+    infos = []
+    for _ in range(iterations):
+        c = cur.sample(40)
+        # Intermediate difficulty (success 0.5) for x > 0, y > 4; x < 0 easy; the rest impossible.
+        p = np.where(goid_region(c), 0.5, np.where(c[:, 0] < 0, 1.0, 0.0))
+        s = env_rng.random(len(c)) < p
+        infos.append(step(cur, c, s.astype(float), s))
+    return infos
+
+
+def test_goid_labels():
+    np.testing.assert_array_equal(
+        goid_labels(np.array([0.0, 0.25, 0.5, 0.75, 1.0]), 0.25, 0.75), [0, 1, 1, 1, 0]
+    )
+
+
+def test_goal_gan_generates_goals_of_intermediate_difficulty():
+    cur = GoalGAN(small_gan_params(), make_ctx(1))
+    before = goid_region(cur.snapshot().particles).mean()
+    infos = drive_goal_gan(cur, 15, np.random.default_rng(1))
+    trainings = [t for info in infos for t in info["trainings"]]
+    assert len(trainings) == 3 and all(t["trained"] for t in trainings)
+    assert infos[-1]["success_buffer"] > 0  # easy goals were mastered and kept for replay
+    after = goid_region(cur.snapshot().particles).mean()
+    # the region is 27% of the box; replay of easy goals (p_success) and noise dilute it
+    assert before < 0.4 and after > 0.5
+    assert SPACE.contains(cur.sample(100)).all()
+
+
+def test_goal_gan_repeats_each_goal_for_its_label():
+    cur = GoalGAN(small_gan_params(pretrain_steps=0, rollouts_per_goal=3), make_ctx(2))
+    c = cur.sample(7)
+    np.testing.assert_array_equal(c[0], c[2])
+    assert not np.array_equal(c[2], c[3])
+    np.testing.assert_array_equal(c[3], c[5])
+
+
+# --------------------------------------------------------------------------- PLR
+
+
+def test_plr_scores_and_priorities():
+    adv = gae(np.array([1.0, 0.0]), np.zeros(2), np.zeros(2), np.array([0.0, 1.0]), 0.5, 1.0)
+    np.testing.assert_allclose(adv, [1.0, 0.0])
+    assert positive_value_loss(np.array([-1.0, 2.0, 0.0])) == pytest.approx(2 / 3)
+    p = rank_probabilities(np.array([0.1, 3.0, 1.0]), beta=1.0)
+    np.testing.assert_allclose(p, np.array([1 / 3, 1.0, 0.5]) / (11 / 6))
+
+
+def drive_plr(cur: PLR, steps: int, n_env: int = 8, horizon: int = 10):
+    """Episodes of ``horizon`` steps; reward 1 per step in the learnable region, 0 elsewhere.
+    The fake critic predicts 0 everywhere, so only the region has positive value loss."""
+    contexts = cur.sample(n_env)
+    t = np.zeros(n_env, dtype=int)
+    fresh = []
+    for _ in range(steps):
+        obs = np.concatenate([contexts, t[:, None]], axis=1)
+        rew = in_region(contexts).astype(float)
+        t += 1
+        done = t >= horizon
+        nxt = np.concatenate([contexts, t[:, None]], axis=1)
+        cur.observe_transitions(obs, np.zeros((n_env, 2)), rew, nxt, done, contexts.copy())
+        if done.any():
+            new = cur.sample(int(done.sum()))
+            fresh.append(new)
+            contexts[done], t[done] = new, 0
+    return np.concatenate(fresh)
+
+
+def test_plr_replays_levels_with_high_value_loss():
+    cur = PLR(PLR.Params(), make_ctx(0, value_fn=lambda obs: np.zeros(len(obs))))
+    drive_plr(cur, 2000)
+    info = cur.update(episodes(np.zeros((0, 2)), np.zeros(0)))
+    assert info["buffer"] == 100 and info["replaying"] and info["replayed"] > 0
+    late = drive_plr(cur, 1000)
+    # p = 0.7 of the draws are replays, nearly all of the top-ranked (region) levels
+    assert in_region(late).mean() > 0.5
+    assert in_region(cur.snapshot().particles).mean() > 0.5
+
+
+def test_plr_needs_a_critic():
+    cur = PLR(PLR.Params(), make_ctx(0))
+    with pytest.raises(RuntimeError, match="critic"):
+        drive_plr(cur, 20)
+
+
+# --------------------------------------------------------------------------- VDS
+
+C_STAR = np.array([2.0, 6.0])
+
+
+def fake_disagreement(c: np.ndarray) -> np.ndarray:
+    return np.exp(-np.sum((c - C_STAR) ** 2, axis=1))
+
+
+def test_vds_samples_in_proportion_to_disagreement():
+    cur = VDS(VDS.Params(), make_ctx(0, extras={"vds_disagreement_fn": fake_disagreement}))
+    first = cur.sample(1000)
+    assert np.linalg.norm(first.mean(0) - SPACE.low / 2 - SPACE.high / 2) < 0.5  # uniform
+    info = cur.update(episodes(np.zeros((0, 2)), np.zeros(0)))
+    snap = cur.snapshot()
+    np.testing.assert_allclose(
+        snap.weights, fake_disagreement(snap.particles) / fake_disagreement(snap.particles).sum()
+    )
+    x = cur.sample(4000)
+    assert np.linalg.norm(x.mean(0) - C_STAR) < 0.3
+    # P(|c - c*| < 1) under p ∝ d, estimated from the candidates, matches the samples.
+    near = np.linalg.norm(snap.particles - C_STAR, axis=1) < 1
+    expected = snap.weights[near].sum()
+    assert abs((np.linalg.norm(x - C_STAR, axis=1) < 1).mean() - expected) < 0.05
+    assert info["disagreement_max"] <= 1.0
+    np.testing.assert_allclose(disagreement_probabilities(np.zeros(3)), 1 / 3)
+
+
+def test_q_ensemble_learns_td_targets():
+    rng = np.random.default_rng(0)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        model = QEnsemble(5, 4, [32, 32])
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    x = rng.uniform(-1, 1, size=(1024, 4))
+    r = np.sin(2 * x[:, 0]) + x[:, 1]  # terminal transitions: Q* = r
+    losses = train_q_ensemble(model, opt, x, r, x, np.ones(1024), 0.9, 30, 8, rng)
+    assert losses[-1] < 0.1 * losses[0]
+    with torch.no_grad():
+        q = model(torch.as_tensor(x, dtype=torch.float32)).numpy()
+    assert np.abs(q.mean(0) - r).mean() < 0.15 and q.shape == (5, 1024)
+
+
+def vds_ctx(seed: int) -> CurriculumContext:
+    # s = [c, 0, 0]; a deterministic linear "policy"
+    return make_ctx(
+        seed,
+        initial_obs_fn=lambda c, rng: np.concatenate([c, np.zeros((len(c), 2))], axis=1),
+        policy_fn=lambda obs: -0.1 * obs[:, :2],
+        steps_per_iteration=256,
+    )
+
+
+def drive_vds(cur: VDS, steps: int, n_env: int = 4, seed: int = 0) -> None:
+    rng = np.random.default_rng(seed)
+    contexts = cur.sample(n_env)
+    for k in range(steps):
+        obs = np.concatenate([contexts, rng.normal(size=(n_env, 2))], axis=1)
+        act = rng.normal(size=(n_env, 2))
+        done = np.full(n_env, (k + 1) % 16 == 0)
+        rew = in_region(contexts).astype(float)
+        cur.observe_transitions(obs, act, rew, obs + 0.01, done, contexts)
+        if done.any():
+            contexts = cur.sample(n_env)
+
+
+def test_vds_trains_its_ensemble_and_uses_it():
+    cur = VDS(VDS.Params(hidden=[32, 32], n_candidates=200), vds_ctx(0))
+    drive_vds(cur, 64)
+    info = cur.update(episodes(np.zeros((0, 2)), np.zeros(0)))
+    assert info["trained"] and info["transitions"] == 256
+    assert np.isfinite(info["td_loss_last_epoch"]) and info["disagreement_max"] > 0
+    snap = cur.snapshot()
+    assert len(snap.particles) == 200 and snap.weights.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(
+        snap.weights, disagreement_probabilities(cur.ensemble_disagreement(snap.particles))
+    )
+
+
+# --------------------------------------------------------------------------- state round trips
+
+
+def plr_make(seed):
+    return PLR(PLR.Params(buffer_size=20), make_ctx(seed, value_fn=lambda o: 0.1 * o[:, 0]))
+
+
+CASES = {
+    "alp_gmm": (
+        lambda seed: ALPGMM(ALPGMM.Params(n_rollout=40, k_max=4), make_ctx(seed)),
+        lambda cur, k: drive_alp_gmm(cur, 2, start=10 * k),
+    ),
+    "acl": (
+        lambda seed: ACL(ACL.Params(grid=5), make_ctx(seed)),
+        lambda cur, k: step(cur, c := cur.sample(40), np.where(in_region(c), 1.0 + k, 0.0)),
+    ),
+    "goal_gan": (
+        lambda seed: GoalGAN(
+            small_gan_params(n_rollout=10, gan_steps=5, pretrain_steps=5), make_ctx(seed)
+        ),
+        lambda cur, k: drive_goal_gan(cur, 2, np.random.default_rng(k)),
+    ),
+    "plr": (plr_make, lambda cur, k: drive_plr(cur, 40 + 3 * k)),
+    "vds": (
+        lambda seed: VDS(
+            VDS.Params(hidden=[16], n_candidates=50, n_ep=1, n_batch=4), vds_ctx(seed)
+        ),
+        lambda cur, k: (
+            drive_vds(cur, 70, seed=k),
+            cur.update(episodes(np.zeros((0, 2)), np.zeros(0))),
+        ),
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_state_round_trip_gives_the_same_next_samples(name):
+    make, drive = CASES[name]
+    a = make(3)
+    drive(a, 0)
+    drive(a, 1)
+    rng_before = a.rng.bit_generator.state
+    a.snapshot()
+    assert a.rng.bit_generator.state == rng_before, "snapshot() must not draw from self.rng"
+    state = pickle.loads(pickle.dumps(a.state_dict()))
+    b = make(99)
+    b.load_state_dict(state)
+    np.testing.assert_array_equal(a.sample(13), b.sample(13))
+    # and they stay in lockstep through further learning
+    drive(a, 2)
+    drive(b, 2)
+    np.testing.assert_array_equal(a.sample(13), b.sample(13))
+    np.testing.assert_array_equal(a.snapshot().particles, b.snapshot().particles)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_params_forbid_unknown_keys(name):
+    cls = type(CASES[name][0](0)) if name != "goal_gan" else GoalGAN
+    with pytest.raises(ValueError):
+        cls.Params(not_a_param=1)
