@@ -3,6 +3,7 @@ checker, % mastered, the plugin's contract and its picture."""
 
 from __future__ import annotations
 
+import json
 import warnings
 from importlib.metadata import entry_points
 
@@ -239,9 +240,26 @@ def test_agent_and_curriculum_defaults_are_plain_data():
     assert sac["buffer_size"] == 2_000_000 and sac["learning_starts"] == 10_000
     assert plugin.agent_defaults("ppo") == {}
     wb = plugin.curriculum_defaults("wb_sprl")
-    assert wb == {"delta": 160.0, "epsilon": 0.25, "delta_h": 270.0, "estimator": "return"}
+    assert wb == {
+        "delta": 160.0,
+        "epsilon": 0.25,
+        "delta_h": 270.0,
+        "estimator": {"value": "return"},
+    }
     assert plugin.curriculum_defaults("g_sprl")["delta"] == 160.0
     assert plugin.curriculum_defaults("random") == {}
+    wb["estimator"]["value"] = "success"  # a caller's edit does not leak into the table
+    assert plugin.curriculum_defaults("wb_sprl")["estimator"] == {"value": "return"}
+
+
+@pytest.mark.parametrize("name", ["wb_sprl", "g_sprl", "alp_gmm"])
+def test_curriculum_defaults_validate_against_the_curricula(name):
+    (ep,) = [e for e in entry_points(group="sprl.curricula") if e.name == name]
+    params = ep.load().Params(**StumpTracksPlugin().curriculum_defaults(name))
+    if name == "alp_gmm":
+        assert params.n_rollout == 250 and params.value == "return"
+    else:
+        assert params.delta == 160.0 and params.estimator.value == "return"
 
 
 def test_make_batch_steps_envs_with_their_contexts():
@@ -272,3 +290,25 @@ def test_render_writes_png(tmp_path):
     assert img.shape[1] > 4 * img.shape[0]  # the whole track, wide
     # Not blank: the picture has the sky, the ground and the stumps' colours.
     assert len(np.unique(img.reshape(-1, img.shape[-1])[:, :3], axis=0)) > 10
+
+
+@pytest.mark.slow
+def test_sprl_train_end_to_end(sprl, tmp_path):
+    """A tiny `sprl train --env stump_tracks` run: the plugin's defaults reach the run's config
+    and the final evaluation reports % mastered on the 100-task grid."""
+    run = tmp_path / "run"
+    res = sprl(
+        "train", "--env", "stump_tracks", "--curriculum", "wb_sprl", "--iterations", "2",
+        "--steps-per-iteration", "300", "--n-envs", "2", "--out", str(run), "--json",
+        "--set", "agent.learning_starts=100", "--set", "agent.buffer_size=5000",
+        "--set", "agent.batch_size=64",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["agent"]["name"] == "sac" and cfg["env"]["target"] == "uniform"
+    assert cfg["agent"]["params"]["policy_kwargs"]["net_arch"] == [400, 300]
+    assert cfg["curriculum"]["params"]["delta"] == 160.0
+    # The last line: pykeops (imported by the OT code) prints a CUDA warning to stdout.
+    final = json.loads(res.stdout.strip().splitlines()[-1])["final"]
+    assert final["env_steps"] == 600 and final["eval_episodes"] == 100.0
+    assert final["eval_mastered"] == 0.0  # 600 steps of SAC master nothing

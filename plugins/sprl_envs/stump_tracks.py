@@ -21,6 +21,7 @@ linspace(0, 6, 10)`` (the same in every task-space variant), a deterministic pol
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import sys
 from pathlib import Path
@@ -288,6 +289,17 @@ def draw_world(ax: Any, env: StumpTracksEnv) -> None:
 
 # --------------------------------------------------------------------------- plugin
 
+# delta 160 and delta_H 270 are on the scale of the undiscounted return (mastery is > 230),
+# so every J(pi, c) estimate uses "return", not the discounted return.
+_RETURN = {"value": "return"}
+_CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
+    # The paper's Table 1, stump-tracks row (no eps_KL is given for G-SPRL: its default stays).
+    "wb_sprl": {"delta": 160.0, "epsilon": 0.25, "delta_h": 270.0, "estimator": _RETURN},
+    "g_sprl": {"delta": 160.0, "estimator": _RETURN},
+    # TeachMyAgent's ALP-GMM: random_task_ratio .2, fit_rate 250, on the episodic reward.
+    "alp_gmm": {"p_rand": 0.2, "n_rollout": 250, "s_buffer": 500, "value": "return"},
+}
+
 
 class StumpTracksParams(PluginParams):
     """Parameters of the stump-tracks env plugin."""
@@ -372,13 +384,7 @@ class StumpTracksPlugin(EnvPlugin):
         }
 
     def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
-        table: dict[str, dict[str, Any]] = {
-            "wb_sprl": {"delta": 160.0, "epsilon": 0.25, "delta_h": 270.0, "estimator": "return"},
-            "g_sprl": {"delta": 160.0},
-            # TeachMyAgent's ALP-GMM: random_task_ratio .2, fit_rate 250, ALP buffer 500.
-            "alp_gmm": {"p_rand": 0.2, "n_rollout": 250, "s_buffer": 500},
-        }
-        return dict(table.get(curriculum, {}))
+        return copy.deepcopy(_CURRICULUM_DEFAULTS.get(curriculum, {}))
 
     def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
