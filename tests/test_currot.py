@@ -172,7 +172,7 @@ def test_without_successes_the_particles_stay_put():
     cur = CURROT(small(), make_ctx(MU1, 3))
     start = cur.particles.copy()
     infos = run(cur, lambda c: np.zeros(len(c)), 2)
-    assert all(i["n_active"] == 0 and i["n_repaired"] == 0 for i in infos)
+    assert all(i["phase"] == "wait" and i["n_repaired"] == 0 for i in infos)
     np.testing.assert_array_equal(cur.particles, start)
 
 

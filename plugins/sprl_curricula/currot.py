@@ -187,12 +187,18 @@ class CURROT(ParticleCurriculum):
         # Mean squared move including repairs (which the trust region does not bound).
         move = float(np.mean(np.sum((new - self.particles) ** 2, axis=1)))
         self.particles = new
+        if active.any():
+            phase = "repair+interpolate" if n_repaired else "interpolate"
+            reason = "per-particle steps within the trust region and J >= delta"
+        elif n_repaired:
+            phase, reason = "repair", "no particle at J >= delta after the repairs"
+        else:
+            phase = "wait"
+            reason = "no particle at J >= delta and no successful context to repair towards"
         return {
-            "phase": "repair+interpolate" if n_repaired else "interpolate",
+            "phase": phase,
             "accepted": True,
-            "reason": "per-particle steps within the trust region and J >= delta"
-            if active.any()
-            else "no particle at J >= delta: only repairs",
+            "reason": reason,
             "n_below_delta": int(low.sum()),
             "n_repaired": n_repaired,
             "buffer_size": len(self.buffer),
