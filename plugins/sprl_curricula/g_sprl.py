@@ -15,6 +15,7 @@ std_lower_bound, which keeps the distribution from collapsing onto a very narrow
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from typing import Any, ClassVar
 
@@ -307,6 +308,22 @@ def solve_update(
     return (x if accepted else x_old.copy()), log
 
 
+@contextlib.contextmanager
+def single_threaded():
+    """Run tiny linear algebra on one thread (BLAS and torch), restoring the settings after.
+
+    Thread wake-ups dominate problems of this size: on a busy 2-core machine one update is up
+    to 10x slower with the default thread pools.
+    """
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with threadpool_limits(1):
+            yield
+    finally:
+        torch.set_num_threads(n)
+
+
 # --------------------------------------------------------------------------- the curriculum
 
 
@@ -331,7 +348,8 @@ class GSPRL(Curriculum):
         if params.std_lower_bound is None:
             self.std_lb = None
         else:
-            lb = np.broadcast_to(np.asarray(params.std_lower_bound, dtype=float), (d,)).copy()
+            lb = np.atleast_1d(np.asarray(params.std_lower_bound, dtype=float))
+            lb = np.full(d, lb[0]) if lb.size == 1 else lb
             if lb.shape != (d,) or np.any(lb <= 0):
                 raise ConfigError(f"std_lower_bound must be {d} positive values, got {lb}")
             self.std_lb = lb
@@ -375,6 +393,10 @@ class GSPRL(Curriculum):
         self.estimator.observe(batch)
 
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
+        with single_threaded():
+            return self._update(batch)
+
+    def _update(self, batch: EpisodeBatch) -> dict[str, Any]:
         p = self.params
         kl_before = self.kl_to_target()
         if len(batch) == 0:
@@ -400,11 +422,7 @@ class GSPRL(Curriculum):
         problem = UpdateProblem(
             batch.contexts, values, self.mean, self.chol, self._kl_fn(self.rng), maximise_j
         )
-        # Multi-threaded BLAS only adds wake-up latency to this 5-parameter problem.
-        with threadpool_limits(1):
-            x, log = solve_update(
-                problem, x_old, p.epsilon, p.delta, bounds, p.gtol, p.xtol, p.maxiter
-            )
+        x, log = solve_update(problem, x_old, p.epsilon, p.delta, bounds, p.gtol, p.xtol, p.maxiter)
         kl_step = problem.value("kl_old", x)
         perf_new = problem.value("perf", x)
         with torch.no_grad():
