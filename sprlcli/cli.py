@@ -22,6 +22,40 @@ EXIT_CODES_HELP = """Exit codes: 0 ok; 1 runtime failure; 2 usage; 3 config or i
 4 plugin error; 5 runs completed but a paper claim failed; 130 interrupted (the last
 checkpoint is kept; resume with --resume)."""
 
+
+def _click_exceptions(name: str) -> tuple[type[BaseException], ...]:
+    """``name`` from click and from the copy of click that newer typers vendor."""
+    found = [getattr(click.exceptions, name)]
+    try:
+        from typer._click import exceptions as vendored  # typer >= 0.25 ships its own click
+    except ImportError:
+        pass
+    else:
+        if hasattr(vendored, name):
+            found.append(getattr(vendored, name))
+    return tuple(found)
+
+
+CLICK_USAGE_ERRORS = _click_exceptions("UsageError")
+CLICK_ABORTS = _click_exceptions("Abort")
+
+
+def _click_exceptions(name: str) -> tuple[type[BaseException], ...]:
+    """``name`` from click and from the copy of click that newer typers vendor."""
+    found = [getattr(click.exceptions, name)]
+    try:
+        from typer._click import exceptions as vendored  # typer >= 0.25 ships its own click
+    except ImportError:
+        pass
+    else:
+        if hasattr(vendored, name):
+            found.append(getattr(vendored, name))
+    return tuple(found)
+
+
+CLICK_USAGE_ERRORS = _click_exceptions("UsageError")
+CLICK_ABORTS = _click_exceptions("Abort")
+
 app = typer.Typer(
     help="Curriculum reinforcement learning: self-paced RL, baselines and the paper's "
     "experiments.\n\n" + EXIT_CODES_HELP,
@@ -33,7 +67,7 @@ plugins_app = typer.Typer(help="List and check installed env, agent and curricul
 app.add_typer(plugins_app, name="plugins")
 
 out = Console()
-err = Console(stderr=True)
+err = Console(stderr=True, soft_wrap=True)
 _STATE = {"debug": bool(os.environ.get("SPRL_DEBUG"))}
 
 
@@ -181,12 +215,12 @@ def evaluate(
         print(json.dumps(results, default=float, indent=2))
         return
     table = Table(title=f"evaluation of {run_dir} ({results['model']})")
-    table.add_column("target")
-    metrics = list(next(iter(results["targets"].values())))
-    for m in metrics:
-        table.add_column(m, justify="right")
-    for name, vals in results["targets"].items():
-        table.add_row(name, *[f"{vals[m]:.4g}" for m in metrics])
+    table.add_column("metric")
+    names = list(results["targets"])
+    for name in names:
+        table.add_column(f"target {name}", justify="right")
+    for m in next(iter(results["targets"].values())):
+        table.add_row(m, *[f"{results['targets'][n][m]:.4g}" for n in names])
     out.print(table)
 
 
@@ -340,10 +374,10 @@ def main(argv: list[str] | None = None) -> None:
         _STATE["debug"] = True
     try:
         rv = app(args=args, prog_name="sprl", standalone_mode=False)
-    except click.exceptions.UsageError as exc:
+    except CLICK_USAGE_ERRORS as exc:
         exc.show(file=sys.stderr)
         sys.exit(2)
-    except click.exceptions.Abort:
+    except CLICK_ABORTS:
         err.print("interrupted.")
         sys.exit(EXIT_INTERRUPTED)
     except KeyboardInterrupt:

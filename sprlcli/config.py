@@ -33,7 +33,7 @@ class EnvSection(_Strict):
 
 
 class PluginSection(_Strict):
-    name: str
+    name: str = "default"
     params: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -124,6 +124,12 @@ def parse_set(item: str) -> tuple[list[str], Any]:
         value = yaml.safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError:
         value = raw
+    if isinstance(value, str):
+        # YAML 1.1 reads '1e-4' as a string; users mean a number.
+        try:
+            value = float(value)
+        except ValueError:
+            pass
     return path, value
 
 

@@ -40,20 +40,23 @@ def sb3_parameters(algo: type[BaseAlgorithm]) -> dict[str, inspect.Parameter]:
     return {k: p for k, p in sig.parameters.items() if k not in _RESERVED}
 
 
-def _check_value(algo: type[BaseAlgorithm], name: str, value: Any) -> None:
+def _check_value(algo: type[BaseAlgorithm], name: str, value: Any) -> Any:
+    """``value`` coerced to the constructor's type hint (e.g. '1e-4' -> 0.0001)."""
     hint = sb3_parameters(algo)[name].annotation
     if hint is inspect.Parameter.empty or isinstance(hint, str):
-        return
+        return value
     try:
         adapter = TypeAdapter(hint)
     except Exception:  # hints pydantic cannot express (SB3 classes) are not checked
-        return
+        return value
     try:
-        adapter.validate_python(value, strict=False)
+        coerced = adapter.validate_python(value, strict=False)
     except ValidationError as exc:
         raise ValueError(
             f"{name}={value!r} is not a valid {hint}: {exc.errors()[0]['msg']}"
         ) from None
+    # Keep callables (schedules) and containers as given; take coerced scalars.
+    return coerced if isinstance(coerced, (int, float, str, bool)) else value
 
 
 class SB3Params(PluginParams):
@@ -73,7 +76,7 @@ class SB3Params(PluginParams):
                     f"unknown parameter '{key}' of {self.algo.__name__}{hint} "
                     f"Allowed: {', '.join(sorted(allowed))}"
                 )
-            _check_value(self.algo, key, value)
+            self.model_extra[key] = _check_value(self.algo, key, value)
         return self
 
 

@@ -1,0 +1,214 @@
+"""`sprl train` / `sprl evaluate` end to end through the CLI, as a user runs them."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+SMALL = ["--steps-per-iteration", "512", "--n-envs", "4", "--set", "train.eval_episodes=8"]
+TIME_COLUMNS = {"learn_s", "update_s", "time_s"}
+
+
+def read_rows(run: Path) -> list[dict[str, str]]:
+    with (run / "metrics.csv").open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_train_writes_a_complete_run_dir(sprl, tmp_path):
+    run = tmp_path / "run"
+    res = sprl(
+        "train",
+        "--env",
+        "point_mass",
+        "--curriculum",
+        "random",
+        "--iterations",
+        "2",
+        "--out",
+        str(run),
+        *SMALL,
+        "--json",
+    )
+    assert res.returncode == 0, res.stderr
+    final = json.loads(res.stdout)["final"]
+    assert final["iteration"] == 2 and final["env_steps"] == 1024
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["curriculum"]["name"] == "random" and cfg["env"]["target"] == "mu1"
+    assert cfg["agent"]["params"]["n_epochs"] == 4  # the paper's PPO setting, made explicit
+    meta = json.loads((run / "meta.json").read_text())
+    assert "stable-baselines3" in meta["versions"] and meta["command"]
+    rows = read_rows(run)
+    assert [r["iteration"] for r in rows] == ["1", "2"]
+    assert "eval_discounted_return" in rows[-1] and rows[-1]["eval_discounted_return"] != ""
+    for k in range(3):  # p_0 and one snapshot per iteration, in the barycenter's format
+        with np.load(run / "snapshots" / f"iter_{k:05d}.npz", allow_pickle=False) as z:
+            assert z["particles"].shape == (500, 2)
+    assert (run / "final" / "model.zip").exists() and (run / "COMPLETE").exists()
+    assert (run / "checkpoints" / "LATEST").read_text().strip() == "iter_00002"
+
+    ev = sprl("evaluate", str(run), "--episodes", "6")
+    assert ev.returncode == 0, ev.stderr
+    assert "discounted_return" in ev.stdout and "mu1" in ev.stdout
+    ev_json = json.loads(sprl("evaluate", str(run), "--episodes", "6", "--json").stdout)
+    assert ev_json["targets"]["mu1"]["episodes"] == 6.0
+
+
+def test_same_seed_same_metrics(sprl, tmp_path):
+    rows = []
+    for name in ("a", "b"):
+        res = sprl(
+            "train",
+            "--curriculum",
+            "random",
+            "--iterations",
+            "2",
+            "--seed",
+            "7",
+            "--out",
+            str(tmp_path / name),
+            *SMALL,
+        )
+        assert res.returncode == 0, res.stderr
+        rows.append(
+            [
+                {k: v for k, v in r.items() if k not in TIME_COLUMNS}
+                for r in read_rows(tmp_path / name)
+            ]
+        )
+    assert rows[0] == rows[1]
+    other = sprl(
+        "train",
+        "--curriculum",
+        "random",
+        "--iterations",
+        "1",
+        "--seed",
+        "8",
+        "--out",
+        str(tmp_path / "c"),
+        *SMALL,
+    )
+    assert other.returncode == 0
+    assert read_rows(tmp_path / "c")[0]["train_return"] != rows[0][0]["train_return"]
+
+
+def test_sigkill_then_resume_keeps_finished_iterations(tmp_path):
+    run = tmp_path / "run"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [
+        sys.executable,
+        "-m",
+        "sprlcli",
+        "train",
+        "--curriculum",
+        "random",
+        "--iterations",
+        "6",
+        "--out",
+        str(run),
+        "--steps-per-iteration",
+        "2048",
+        "--n-envs",
+        "4",
+        "--set",
+        "train.eval_every=0",
+    ]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    latest = run / "checkpoints" / "LATEST"
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        if latest.exists() and latest.read_text().strip() >= "iter_00002":
+            break
+        if proc.poll() is not None:
+            pytest.fail("training finished before it could be killed")
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = read_rows(run)
+    done = len(before)
+    assert 2 <= done < 6, done
+    assert not (run / "COMPLETE").exists()
+
+    res = subprocess.run(
+        [sys.executable, "-m", "sprlcli", "train", "--resume", str(run)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    after = read_rows(run)
+    assert [int(r["iteration"]) for r in after] == list(range(1, 7))
+    for old, new in zip(before, after[:done], strict=True):  # finished iterations are kept
+        assert {k: v for k, v in old.items() if v} == {
+            k: v for k, v in new.items() if v and k in old
+        }
+    assert int(after[-1]["env_steps"]) == 6 * 2048
+    assert (run / "COMPLETE").exists()
+    again = subprocess.run(
+        [sys.executable, "-m", "sprlcli", "train", "--resume", str(run)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert again.returncode == 0 and "already complete" in again.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "needle"),
+    [
+        (["--env", "point_mas"], 4, "Did you mean 'point_mass'"),
+        (["--agent", "ppp"], 4, "Did you mean 'ppo'"),
+        (["--curriculum", "nope"], 4, "unknown curriculum 'nope'"),
+        (["--target", "mu3"], 3, "Allowed: mu1, mu2"),
+        (["--set", "agent.lerning_rate=1"], 3, "did you mean 'learning_rate'"),
+        (["--set", "agent.learning_rate=abc"], 3, "learning_rate='abc'"),
+        (["--set", "train.iterations=many"], 3, "train.iterations"),
+        (["--set", "curriculum.params.delta=1"], 3, "unknown parameter"),
+        (["--iterations", "0"], 3, "train.iterations"),
+        (["--bogus-flag"], 2, "No such option"),
+    ],
+)
+def test_bad_input_is_one_paragraph_with_exit_code_and_writes_nothing(
+    sprl, tmp_path, args, code, needle
+):
+    run = tmp_path / "never"
+    res = sprl("train", "--out", str(run), *args)
+    assert res.returncode == code, (res.returncode, res.stderr)
+    assert needle in res.stderr
+    assert "Traceback" not in res.stderr
+    assert not run.exists()
+
+
+def test_malformed_yaml_and_existing_run_dir(sprl, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train: {seed: 1\n")
+    res = sprl("train", "--config", str(bad), "--out", str(tmp_path / "x"))
+    assert res.returncode == 3 and str(bad) in res.stderr and not (tmp_path / "x").exists()
+    missing = sprl("train", "--config", str(tmp_path / "nope.yaml"))
+    assert missing.returncode == 3 and "does not exist" in missing.stderr
+
+    existing = tmp_path / "existing"
+    existing.mkdir()
+    (existing / "keep.txt").write_text("precious")
+    res = sprl("train", "--out", str(existing), "--iterations", "1")
+    assert res.returncode == 3 and "--resume" in res.stderr
+    assert (existing / "keep.txt").read_text() == "precious"
+
+
+def test_help_documents_exit_codes(sprl):
+    res = sprl("--help")
+    assert res.returncode == 0
+    for code in ("0 ok", "2 usage", "3 config", "4", "130 interrupted"):
+        assert code in " ".join(res.stdout.split())

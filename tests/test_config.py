@@ -1,0 +1,71 @@
+"""Config resolution: overrides, paper defaults, and errors that name what and where."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from sprlcli import config as cfgmod
+from sprlcli.errors import ConfigError, PluginError
+
+
+def resolve(sets=(), flags=None, data=None):
+    raw = cfgmod.build_raw(data or {}, flags or {}, list(sets))
+    return cfgmod.resolve(cfgmod.validate(raw, "test"), "test")
+
+
+def test_defaults_come_from_the_env_and_flags_override_them():
+    cfg = resolve(flags={"env.name": "point_mass", "curriculum.name": "random"})
+    assert cfg.env.target == "mu1" and cfg.agent.name == "ppo"
+    assert cfg.train.steps_per_iteration == 4096 and cfg.train.n_offset == 5
+    assert cfg.agent.params["n_epochs"] == 4 and cfg.agent.params["gae_lambda"] == 0.99
+    cfg = resolve(["agent.learning_rate=1e-4", "agent.n_epochs=2", "train.n_envs=4"])
+    assert cfg.agent.params["learning_rate"] == 1e-4 and cfg.agent.params["n_epochs"] == 2
+    assert cfg.train.n_envs == 4
+
+
+def test_file_then_flags_then_set(tmp_path: Path):
+    f = tmp_path / "c.yaml"
+    f.write_text("train: {seed: 3, iterations: 7}\ncurriculum: {name: random}\n")
+    raw = cfgmod.build_raw(cfgmod.load_yaml(f), {"train.seed": 5}, ["train.iterations=9"])
+    cfg = cfgmod.validate(raw, str(f))
+    assert (cfg.train.seed, cfg.train.iterations, cfg.curriculum.name) == (5, 9, "random")
+
+
+@pytest.mark.parametrize(
+    ("sets", "needle"),
+    [
+        (["agent.lerning_rate=1"], "did you mean 'learning_rate'"),
+        (["agent.learning_rate=abc"], "learning_rate"),
+        (["train.iteratons=3"], "did you mean 'iterations'"),
+        (["train.iterations=zero"], "train.iterations"),
+        (["env.target=mu3"], "Allowed: mu1, mu2"),
+    ],
+)
+def test_bad_values_are_config_errors(sets, needle):
+    with pytest.raises(ConfigError) as exc:
+        resolve(sets)
+    assert needle in exc.value.message
+    assert exc.value.exit_code == 3
+
+
+def test_unknown_plugin_is_a_plugin_error():
+    with pytest.raises(PluginError) as exc:
+        resolve(["curriculum.name=randm"])
+    assert "did you mean 'random'" in exc.value.message.lower()
+
+
+def test_malformed_yaml_names_the_line(tmp_path: Path):
+    f = tmp_path / "bad.yaml"
+    f.write_text("train:\n  seed: [1, 2\n")
+    with pytest.raises(ConfigError) as exc:
+        cfgmod.load_yaml(f)
+    assert str(f) in exc.value.message and "line" in exc.value.message
+
+
+def test_set_values_are_parsed_as_yaml():
+    assert cfgmod.parse_set("a.b=[1, 2]") == (["a", "b"], [1, 2])
+    assert cfgmod.parse_set("a=true") == (["a"], True)
+    with pytest.raises(ConfigError):
+        cfgmod.parse_set("no_equals_sign")

@@ -1,0 +1,150 @@
+"""Plugin discovery: listing without imports, de-duplication, contract checks, errors."""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import subprocess
+import sys
+import types
+
+import pytest
+
+from sprlcli import registry
+from sprlcli.api import API_VERSION, Curriculum, PluginParams, Snapshot
+from sprlcli.errors import PluginError
+
+
+class _Dist:
+    def __init__(self, name: str, version: str) -> None:
+        self.metadata = {"Name": name}
+        self.version = version
+
+
+def _fake_entry_points(monkeypatch, eps: list[tuple[str, str, str]]) -> None:
+    """Replace the sprl.curricula group by (name, value, distribution) entries."""
+    real = md.entry_points
+
+    def fake(group=None, **kw):
+        if group != "sprl.curricula":
+            return real(group=group, **kw)
+        out = []
+        for name, value, dist in eps:
+            ep = md.EntryPoint(name=name, value=value, group=group)
+            object.__setattr__(ep, "dist", _Dist(dist, "9.9"))
+            out.append(ep)
+        return out
+
+    monkeypatch.setattr(registry.md, "entry_points", fake)
+    registry.list_plugins.cache_clear()
+
+
+@pytest.fixture(autouse=True)
+def _clear_cache():
+    registry.list_plugins.cache_clear()
+    yield
+    registry.list_plugins.cache_clear()
+
+
+class GoodCurriculum(Curriculum):
+    api_version = API_VERSION
+    Params = PluginParams
+
+    def sample(self, n):
+        raise NotImplementedError
+
+    def snapshot(self):
+        return Snapshot(particles=None)
+
+
+class OldCurriculum(GoodCurriculum):
+    api_version = API_VERSION - 1
+
+
+class Incomplete(Curriculum):
+    api_version = API_VERSION
+
+
+@pytest.fixture
+def fake_module(monkeypatch):
+    mod = types.ModuleType("fake_sprl_plugins")
+    mod.Good = GoodCurriculum
+    mod.Old = OldCurriculum
+    mod.Incomplete = Incomplete
+    mod.NotAClass = 42
+    monkeypatch.setitem(sys.modules, "fake_sprl_plugins", mod)
+    return mod
+
+
+def test_builtins_are_listed_with_their_distribution():
+    names = {p.name: p for p in registry.list_plugins("curricula")}
+    assert {"default", "random"} <= set(names)
+    assert names["random"].distribution == "sprl"
+    assert {p.name for p in registry.list_plugins("envs")} >= {"point_mass"}
+    assert {p.name for p in registry.list_plugins("agents")} >= {"ppo", "sac"}
+
+
+def test_listing_imports_no_plugin():
+    code = (
+        "import sys; from sprlcli import registry\n"
+        "[registry.list_plugins(k) for k in registry.GROUPS]\n"
+        "prefixes = ('sprl_envs', 'sprl_curricula', 'sprl_agents')\n"
+        "bad = [m for m in sys.modules if m.startswith(prefixes)]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_duplicate_entry_points_are_listed_once(monkeypatch, fake_module):
+    _fake_entry_points(
+        monkeypatch,
+        [
+            ("good", "fake_sprl_plugins:Good", "dist-a"),
+            ("good", "fake_sprl_plugins:Good", "dist-a"),
+        ],
+    )
+    assert [p.name for p in registry.list_plugins("curricula")] == ["good"]
+
+
+def test_unknown_name_suggests_the_closest(monkeypatch, fake_module):
+    _fake_entry_points(monkeypatch, [("good", "fake_sprl_plugins:Good", "dist-a")])
+    with pytest.raises(PluginError) as exc:
+        registry.load("curricula", "goood")
+    assert "did you mean 'good'" in exc.value.message.lower()
+    assert exc.value.exit_code == 4
+
+
+@pytest.mark.parametrize(
+    ("value", "cause"),
+    [
+        ("fake_sprl_plugins:Old", "api_version"),
+        ("fake_sprl_plugins:Incomplete", "does not implement sample, snapshot"),
+        ("fake_sprl_plugins:NotAClass", "subclass of sprlcli.api.Curriculum"),
+        ("fake_sprl_plugins:Missing", "AttributeError"),
+        ("no_such_module_xyz:Thing", "ModuleNotFoundError"),
+    ],
+)
+def test_broken_plugin_message_names_everything(monkeypatch, fake_module, value, cause):
+    _fake_entry_points(monkeypatch, [("broken", value, "dist-b")])
+    with pytest.raises(PluginError) as exc:
+        registry.load("curricula", "broken")
+    msg = exc.value.message
+    for part in ("sprl.curricula", "'broken'", "dist-b", "9.9", value, cause):
+        assert part in msg, (part, msg)
+
+
+def test_check_reports_broken_and_good(monkeypatch, fake_module):
+    _fake_entry_points(
+        monkeypatch,
+        [("good", "fake_sprl_plugins:Good", "dist-a"), ("old", "fake_sprl_plugins:Old", "dist-a")],
+    )
+    results = {r.info.name: r for r in registry.check("curricula")}
+    assert results["good"].ok and not results["old"].ok
+    assert "api_version" in results["old"].error
+
+
+def test_cli_plugins_check_exit_codes(sprl):
+    ok = sprl("plugins", "check", "point_mass")
+    assert ok.returncode == 0, ok.stderr
+    unknown = sprl("plugins", "check", "no_such_plugin")
+    assert unknown.returncode == 4
+    assert "Traceback" not in unknown.stderr
