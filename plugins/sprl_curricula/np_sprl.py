@@ -298,6 +298,11 @@ class NPSPRL(Curriculum):
         self.estimator.observe(batch)
 
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
+        # Multi-threaded BLAS only adds wake-up latency to problems this small (10x on 2 cores).
+        with threadpool_limits(1):
+            return self._update(batch)
+
+    def _update(self, batch: EpisodeBatch) -> dict[str, Any]:
         p = self.params
         j = self.estimator.predict(self.centers)
         perf_old = float(self.probs @ j)
@@ -306,11 +311,9 @@ class NPSPRL(Curriculum):
         kl_before = kl(self.log_p, self.log_mu)
         bound_active = p.entropy_lower_bound is not None and kl_before > p.kl_threshold
         h_lb = p.entropy_lower_bound if bound_active else None
-        # Multi-threaded BLAS only adds wake-up latency to these tiny problems (10x on 2 cores).
-        with threadpool_limits(1):
-            log_p, info = np_sprl_step(
-                self.log_mu, self.log_p, j, p.epsilon, p.delta, h_lb, not self.delta_reached, p.tol
-            )
+        log_p, info = np_sprl_step(
+            self.log_mu, self.log_p, j, p.epsilon, p.delta, h_lb, not self.delta_reached, p.tol
+        )
         self.log_p = normalise_log(log_p)
         self.n_updates += 1
         return {
