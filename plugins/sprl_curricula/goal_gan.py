@@ -174,8 +174,10 @@ class GoalGAN(Curriculum):
                 self.noise_dim, params.generator_layers, space.low, space.high
             )
             self.discriminator = mlp([space.dim, *params.discriminator_layers, 1])
-        self.g_opt = torch.optim.RMSprop(self.generator.parameters(), lr=params.lr)
-        self.d_opt = torch.optim.RMSprop(self.discriminator.parameters(), lr=params.lr)
+        self.g_opt = torch.optim.RMSprop(self.generator.parameters(), lr=params.lr, foreach=True)
+        self.d_opt = torch.optim.RMSprop(
+            self.discriminator.parameters(), lr=params.lr, foreach=True
+        )
         self.success_buffer = np.zeros((0, space.dim))
         self.queue: list[np.ndarray] = []  # goals still to hand out (each rollouts_per_goal times)
         self.pending: dict[tuple, list[float]] = {}  # goal -> successes so far

@@ -101,7 +101,11 @@ class PLR(Curriculum):
         self.clock = 0  # levels sampled so far: the staleness clock c
         self.n_replayed = 0
         self.n_new = 0
-        self._episodes: dict[int, dict[str, list]] = {}  # per env slot, the running episode
+        self._obs_steps: list[np.ndarray] = []  # the steps of the running episodes
+        self._rew_steps: list[np.ndarray] = []
+        self._base = 0  # global step index of _obs_steps[0]
+        self._now = 0  # steps seen
+        self._start: np.ndarray | None = None  # per env slot, the step its episode began
         self._scored: list[float] = []
 
     # ------------------------------------------------------------------ sampling
@@ -133,30 +137,51 @@ class PLR(Curriculum):
 
     # ------------------------------------------------------------------ scoring
     def observe_transitions(self, obs, actions, rewards, next_obs, dones, contexts) -> None:
-        finished = []
-        for i in range(len(dones)):
-            ep = self._episodes.setdefault(i, {"obs": [], "rew": [], "next": []})
-            ep["obs"].append(np.asarray(obs[i], dtype=np.float32))
-            ep["rew"].append(float(rewards[i]))
-            ep["next"].append(np.asarray(next_obs[i], dtype=np.float32))
-            if dones[i]:
-                finished.append((i, np.asarray(contexts[i], dtype=float)))
-        if finished:
-            self._score_episodes(finished)
+        n = len(dones)
+        if self._start is None or len(self._start) != n:
+            self._start = np.full(n, self._now, dtype=np.int64)
+        # Whole steps are stored (one array per step, not per slot): scoring an episode then
+        # slices its slot's column out of the steps since it began.
+        self._obs_steps.append(np.array(obs, dtype=np.float32).reshape(n, -1))
+        self._rew_steps.append(np.array(rewards, dtype=float).reshape(n))
+        self._now += 1
+        idx = np.flatnonzero(np.asarray(dones, dtype=bool))
+        if idx.size == 0:
+            return
+        lo = int(self._start[idx].min()) - self._base
+        obs_block = np.stack(self._obs_steps[lo:])  # (T, n, obs_dim)
+        rew_block = np.stack(self._rew_steps[lo:])
+        finals = np.asarray(next_obs, dtype=np.float32).reshape(n, -1)[idx]
+        seqs = [int(self._start[i]) - self._base - lo for i in idx]
+        self._score_episodes(
+            [obs_block[k:, i] for k, i in zip(seqs, idx, strict=True)],
+            [rew_block[k:, i] for k, i in zip(seqs, idx, strict=True)],
+            finals,
+            np.asarray(contexts, dtype=float)[idx],
+        )
+        self._start[idx] = self._now
+        drop = int(self._start.min()) - self._base  # steps no running episode needs any more
+        if drop > 0:
+            del self._obs_steps[:drop], self._rew_steps[:drop]
+            self._base += drop
 
-    def _score_episodes(self, finished: list[tuple[int, np.ndarray]]) -> None:
+    def _score_episodes(
+        self,
+        obs: list[np.ndarray],
+        rewards: list[np.ndarray],
+        finals: np.ndarray,
+        contexts: np.ndarray,
+    ) -> None:
         if self.ctx.value_fn is None:
             raise RuntimeError("PLR needs the agent's critic: CurriculumContext.value_fn is None")
-        eps = [self._episodes.pop(i) for i, _ in finished]
-        lengths = [len(e["rew"]) for e in eps]
-        # One critic call for every state of every finished episode.
-        states = np.concatenate([np.stack(e["obs"]) for e in eps])
-        finals = np.stack([e["next"][-1] for e in eps])
+        lengths = [len(r) for r in rewards]
+        states = np.concatenate(obs)
+        # One critic call for every state of every episode that just ended.
         v = np.asarray(self.ctx.value_fn(np.concatenate([states, finals])), dtype=float).reshape(-1)
         v_states, v_finals = v[: len(states)], v[len(states) :]
         horizon = self.ctx.extras.get("horizon")
         start = 0
-        for (_, context), e, n, v_last in zip(finished, eps, lengths, v_finals, strict=True):
+        for context, rew, n, v_last in zip(contexts, rewards, lengths, v_finals, strict=True):
             values = v_states[start : start + n]
             start += n
             # An episode cut by the time limit bootstraps from V(s_T); one that terminated does
@@ -165,9 +190,7 @@ class PLR(Curriculum):
             next_values = np.append(values[1:], v_last if truncated else 0.0)
             terminal = np.zeros(n)
             terminal[-1] = 0.0 if truncated else 1.0
-            adv = gae(
-                np.asarray(e["rew"]), values, next_values, terminal, self.ctx.gamma, self.params.lam
-            )
+            adv = gae(rew, values, next_values, terminal, self.ctx.gamma, self.params.lam)
             self._add_level(context, positive_value_loss(adv))
 
     def _add_level(self, context: np.ndarray, score: float) -> None:
@@ -227,10 +250,11 @@ class PLR(Curriculum):
             clock=self.clock,
             n_replayed=self.n_replayed,
             n_new=self.n_new,
-            episodes={
-                i: {k: [np.array(x) for x in v] if k != "rew" else list(v) for k, v in e.items()}
-                for i, e in self._episodes.items()
-            },
+            obs_steps=[o.copy() for o in self._obs_steps],
+            rew_steps=[r.copy() for r in self._rew_steps],
+            base=self._base,
+            now=self._now,
+            start=None if self._start is None else self._start.copy(),
             scored=list(self._scored),
         )
         return state
@@ -242,7 +266,8 @@ class PLR(Curriculum):
         self.last_sampled = np.array(state["last_sampled"], dtype=np.int64)
         self.clock = int(state["clock"])
         self.n_replayed, self.n_new = int(state["n_replayed"]), int(state["n_new"])
-        self._episodes = {
-            int(i): {k: list(v) for k, v in e.items()} for i, e in state["episodes"].items()
-        }
+        self._obs_steps = [np.array(o, dtype=np.float32) for o in state["obs_steps"]]
+        self._rew_steps = [np.array(r, dtype=float) for r in state["rew_steps"]]
+        self._base, self._now = int(state["base"]), int(state["now"])
+        self._start = None if state["start"] is None else np.array(state["start"], dtype=np.int64)
         self._scored = list(state["scored"])

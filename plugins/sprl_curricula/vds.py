@@ -154,7 +154,7 @@ class VDS(Curriculum):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(torch_seed_from(self.rng))
             self.model = QEnsemble(self.params.n_members, in_dim, self.params.hidden)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.params.lr)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.params.lr, foreach=True)
 
     def ensemble_disagreement(self, contexts: np.ndarray) -> np.ndarray:
         """std_e Q_e(s0(c), pi(s0(c))) for each context (the ensemble must exist)."""
@@ -188,6 +188,10 @@ class VDS(Curriculum):
                 terminal.astype(np.float32),
             )
         )
+
+    def observe(self, batch: EpisodeBatch) -> None:
+        # Called every iteration (also during n_offset): keeps the transition buffer bounded.
+        self._flush()
 
     def _flush(self) -> None:
         if not self._pending:
