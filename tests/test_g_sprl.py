@@ -19,7 +19,7 @@ from sprl_curricula.g_sprl import (
 )
 
 from sprlcli.api import CurriculumContext, EpisodeBatch
-from sprlcli.contexts import Atoms, ContextSpace, Gaussian, GaussianMixture
+from sprlcli.contexts import Atoms, ContextSpace, Gaussian, GaussianMixture, Uniform
 
 SPACE = ContextSpace(low=np.array([-4.0, 0.5]), high=np.array([4.0, 8.0]), names=("pos", "width"))
 MODES = np.array([[-3.0, 0.5], [3.0, 0.5]])
@@ -236,3 +236,21 @@ def test_params_reject_unknown_keys_and_bad_bounds():
 
     with pytest.raises(ConfigError):
         make(MU1, std_lower_bound=[0.1, 0.2, 0.3])
+
+
+def test_sampled_kl_to_a_box_uniform_is_finite_and_penalises_mass_outside_the_box():
+    """The maze's case: mu uniform over the box; the KL is that of the box-truncated p."""
+    box = ContextSpace(low=np.array([-3.0, -3.0]), high=np.array([15.0, 15.0]), names=("x", "y"))
+    mu = Uniform(box.low, box.high)
+    chol = torch.diag(torch.tensor([3.0, 3.0], dtype=torch.float64))
+
+    def kl_at(center):
+        m = np.array(center, dtype=float)
+        skl = SampledKL(mu, m, chol.numpy(), 4000, np.random.default_rng(0), box.low, box.high)
+        return float(skl(torch.as_tensor(m), chol))
+
+    centre, corner = kl_at([6.0, 6.0]), kl_at([-3.0, -3.0])
+    # exact for the centred one (box mass ~ 0.997): log(18^2) - H(N(0, 9 I))
+    exact = np.log(18.0**2) - (1 + np.log(2 * np.pi * 9.0))
+    assert centre == pytest.approx(exact, abs=0.05)
+    assert np.isfinite(corner) and corner > centre + 1.0

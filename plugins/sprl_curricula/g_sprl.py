@@ -116,12 +116,15 @@ def density_target(target: Distribution, atom_std: float, n: int, rng: np.random
 
 
 class SampledKL:
-    """KL(p_x || mu) for a non-Gaussian mu by self-normalised importance sampling.
+    """KL(p_x || mu) for a non-Gaussian mu by importance sampling, for p_x truncated to the box.
 
     Samples come half from p_old and half from mu and are weighted against their mixture
-    (0.5 p_old + 0.5 mu), which covers both where p_x is now and where it is going. Only
-    samples inside the context box count: contexts are only ever played there, and a Gaussian's
-    KL to a box-bounded mu (the maze's uniform) would otherwise be infinite.
+    (0.5 p_old + 0.5 mu), which covers both where p_x is now and where it is going. The
+    curriculum plays the box-truncated p_x (rejection sampling), whose density is p_x / Z_x with
+    Z_x = P_{p_x}(box); so the estimate is the self-normalised mean of log p_x - log mu over
+    the samples inside the box, minus log Z_x (itself an importance-sampling estimate over all
+    samples). Without the truncation a Gaussian's KL to a box-bounded mu (the maze's uniform)
+    would be infinite; with it, mass pushed out of the box is paid for through -log Z_x.
     """
 
     def __init__(
@@ -136,18 +139,24 @@ class SampledKL:
     ) -> None:
         s_old = mean_old + rng.standard_normal((n, mean_old.size)) @ chol_old.T
         s = np.concatenate([s_old, mu.sample(n, rng)])
-        s = s[np.all((s >= low) & (s <= high), axis=1)]
         lp_old = Gaussian(mean_old, chol_old @ chol_old.T).log_prob(s)
-        lp_mu = mu.log_prob(s)
-        keep = np.isfinite(lp_mu)
-        self.samples = torch.as_tensor(s[keep])
-        self.log_mu = torch.as_tensor(lp_mu[keep])
-        self.log_proposal = torch.as_tensor(np.logaddexp(lp_old[keep], lp_mu[keep]) - np.log(2))
+        with np.errstate(divide="ignore"):
+            lp_mu = mu.log_prob(s)
+        inside = np.all((s >= low) & (s <= high), axis=1) & np.isfinite(lp_mu)
+        self.n_total = len(s)
+        self.samples = torch.as_tensor(s)
+        self.inside = torch.as_tensor(inside)
+        self.log_mu = torch.as_tensor(np.where(inside, lp_mu, 0.0))
+        self.log_proposal = torch.as_tensor(
+            np.logaddexp(lp_old, np.where(inside, lp_mu, -np.inf)) - np.log(2)
+        )
 
     def __call__(self, mean: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
         lp = gaussian_log_prob(self.samples, mean, chol)
-        w = torch.softmax(lp - self.log_proposal, dim=0)
-        return (w * (lp - self.log_mu)).sum()
+        log_w = (lp - self.log_proposal)[self.inside]
+        log_z = torch.logsumexp(log_w, 0) - float(np.log(self.n_total))
+        w = torch.softmax(log_w, dim=0)
+        return (w * (lp[self.inside] - self.log_mu[self.inside])).sum() - log_z
 
 
 def kl_to_target_fn(target: Distribution, sampled: SampledKL | None):
@@ -164,7 +173,9 @@ class UpdateProblem:
     """Objective and constraints of one G-SPRL update as numpy functions with torch gradients.
 
     Every quantity at a point x is computed once and cached, since trust-constr asks for the
-    objective and each constraint (and their Jacobians) separately at the same x.
+    objective and each constraint (and their Jacobians) separately at the same x. Gradients are
+    computed on demand (one backward pass each): at trial points that the trust region rejects
+    only values are needed.
     """
 
     def __init__(
@@ -185,39 +196,49 @@ class UpdateProblem:
         self.kl_to_target = kl_to_target
         self.maximise_j = maximise_j
         self._key: bytes | None = None
-        self._vals: dict[str, tuple[float, np.ndarray]] = {}
+        self._xt: torch.Tensor | None = None
+        self._outs: dict[str, torch.Tensor] = {}
+        self._grads: dict[str, np.ndarray] = {}
 
-    def _eval(self, x: np.ndarray) -> dict[str, tuple[float, np.ndarray]]:
+    def _forward(self, x: np.ndarray) -> None:
         key = np.asarray(x, dtype=float).tobytes()
         if key == self._key:
-            return self._vals
+            return
         xt = torch.tensor(x, dtype=torch.float64, requires_grad=True)
         mean, chol = unpack(xt, self.d)
         lp = gaussian_log_prob(self.c, mean, chol)
-        perf = (torch.exp(lp - self.lp_old) * self.v).mean()
-        kl_old = gaussian_kl(self.m_old, self.l_old, mean, chol)
-        outs = {"perf": perf, "kl_old": kl_old}
+        outs = {
+            "perf": (torch.exp(lp - self.lp_old) * self.v).mean(),
+            "kl_old": gaussian_kl(self.m_old, self.l_old, mean, chol),
+        }
         if not self.maximise_j:
             outs["kl_target"] = self.kl_to_target(mean, chol)
-        vals = {}
-        names = list(outs)
-        for i, name in enumerate(names):
-            (g,) = torch.autograd.grad(outs[name], xt, retain_graph=i < len(names) - 1)
-            vals[name] = (float(outs[name].detach()), g.numpy().copy())
-        self._key, self._vals = key, vals
-        return vals
-
-    def objective(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        if self.maximise_j:
-            f, g = self._eval(x)["perf"]
-            return -f, -g
-        return self._eval(x)["kl_target"]
+        self._key, self._xt, self._outs, self._grads = key, xt, outs, {}
 
     def value(self, name: str, x: np.ndarray) -> float:
-        return self._eval(x)[name][0]
+        self._forward(x)
+        return float(self._outs[name].detach())
+
+    def gradient(self, name: str, x: np.ndarray) -> np.ndarray:
+        self._forward(x)
+        if name not in self._grads:
+            (g,) = torch.autograd.grad(self._outs[name], self._xt, retain_graph=True)
+            self._grads[name] = g.numpy().copy()
+        return self._grads[name]
 
     def grad(self, name: str, x: np.ndarray) -> np.ndarray:
-        return self._eval(x)[name][1][None, :]
+        """The gradient as a (1, n) Jacobian row, as NonlinearConstraint wants it."""
+        return self.gradient(name, x)[None, :]
+
+    def objective(self, x: np.ndarray) -> float:
+        if self.maximise_j:
+            return -self.value("perf", x)
+        return self.value("kl_target", x)
+
+    def objective_grad(self, x: np.ndarray) -> np.ndarray:
+        if self.maximise_j:
+            return -self.gradient("perf", x)
+        return self.gradient("kl_target", x)
 
 
 def solve_update(
@@ -256,7 +277,7 @@ def solve_update(
             )
         )
     x0 = x_old if bounds is None else np.clip(x_old, bounds.lb, bounds.ub)
-    f_old = problem.objective(x_old)[0]
+    f_old = problem.objective(x_old)
     with warnings.catch_warnings():
         # trust-constr warns about singular Jacobians / delta_grad == 0 with BFGS on flat steps.
         warnings.simplefilter("ignore")
@@ -264,7 +285,7 @@ def solve_update(
             problem.objective,
             x0,
             method="trust-constr",
-            jac=True,
+            jac=problem.objective_grad,
             hess=BFGS(),
             constraints=constraints,
             bounds=bounds,
