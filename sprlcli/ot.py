@@ -359,14 +359,15 @@ def barycenter(
     backend: str = "auto",
     blur: float = 0.01,
     scaling: float = 0.9,
-    max_iter: int = 50,
+    max_iter: int = 20,
     tol: float = 1e-4,
 ) -> BarycenterResult:
     """Free-support W2 barycenter ``argmin_z sum_k w_k W2^2(z, X_k)`` of K >= 2 sets.
 
     The support starts at the set with the largest weight ``w_k`` (the reference, with its
     masses) and follows the fixed point ``z <- sum_k w_k T_{z -> X_k}(z)`` (Alvarez-Esteban
-    et al. 2016) until the RMS move is below ``tol`` times the sets' spread. The first step
+    et al. 2016) until the RMS move is below ``tol`` times the sets' spread (plus ``blur``
+    for Sinkhorn, whose maps are only resolved to that scale). The first step
     skips the identity map to the reference itself. For K = 2 that first step is already
     the McCann interpolant, which is the exact barycenter, so no more steps are taken.
 
@@ -431,7 +432,8 @@ def barycenter(
             converged = True
             break
         skip_ref = False
-        if move <= tol * spread:
+        # Entropic maps carry O(blur) noise, so moves below the blur are not progress.
+        if move <= tol * spread + (blur if used.startswith("sinkhorn") else 0.0):
             converged = True
             break
     weights_out = None if n is not None or sw[ref] is None else z_mass

@@ -1,0 +1,253 @@
+"""Correctness of the OT toolkit (sprlcli.ot) against closed forms and exact assignments."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.distance import cdist
+
+from sprlcli import ot as sot
+
+BOTH = ["exact", "sinkhorn"]
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    # The CPUs are shared: two intra-op threads on a loaded machine run ~10x slower than one.
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _quantile_average(sets: list[np.ndarray], w: np.ndarray, n: int) -> np.ndarray:
+    q = (np.arange(n) + 0.5) / n
+    return sum(
+        wk * np.quantile(s[:, 0], q, method="inverted_cdf") for wk, s in zip(w, sets, strict=True)
+    )
+
+
+def _assignment_w2sq(x: np.ndarray, y: np.ndarray) -> float:
+    cost = cdist(x, y, "sqeuclidean")
+    i, j = linear_sum_assignment(cost)
+    return float(cost[i, j].mean())
+
+
+@pytest.mark.parametrize("backend", BOTH)
+def test_1d_barycenter_is_the_quantile_average(backend):
+    rng = np.random.default_rng(0)
+    n = 2000 if backend == "exact" else 500
+    a = rng.normal(0.0, 1.0, size=(n, 1))
+    b = rng.normal(4.0, 0.5, size=(n, 1))
+    c = rng.uniform(-2.0, 1.0, size=(n, 1))
+    w = np.array([0.2, 0.5, 0.3])
+    res = sot.barycenter([a, b, c], w, backend=backend)
+    truth = _quantile_average([a, b, c], w, n)
+    spread = truth.max() - truth.min()
+    err = np.abs(np.sort(res.particles[:, 0]) - truth)
+    assert res.backend.startswith(backend)
+    assert res.converged
+    if backend == "exact":
+        assert err.max() < 1e-3 * spread
+    else:
+        assert err.mean() < 0.01 * spread  # the entropic blur smooths the tails a little
+        assert err.max() < 0.05 * spread
+
+
+@pytest.mark.slow
+def test_1d_sinkhorn_barycenter_at_2000_particles():
+    rng = np.random.default_rng(1)
+    a = rng.normal(0.0, 1.0, size=(2000, 1))
+    b = rng.normal(3.0, 2.0, size=(2000, 1))
+    w = np.array([0.3, 0.7])
+    res = sot.barycenter([a, b], w, backend="sinkhorn")
+    truth = _quantile_average([a, b], w, 2000)
+    spread = truth.max() - truth.min()
+    assert np.abs(np.sort(res.particles[:, 0]) - truth).mean() < 0.01 * spread
+
+
+@pytest.mark.parametrize("backend", BOTH)
+def test_gaussians_with_commuting_covariances_match_the_closed_form(backend):
+    rng = np.random.default_rng(2)
+    n = 600 if backend == "exact" else 300
+    means = np.array([[0.0, 0.0], [3.0, -1.0], [-2.0, 2.0]])
+    stds = np.array([[1.0, 0.5], [0.5, 2.0], [1.5, 1.0]])
+    w = np.array([0.5, 0.3, 0.2])
+    sets = [m + s * rng.standard_normal((n, 2)) for m, s in zip(means, stds, strict=True)]
+    res = sot.barycenter(sets, w, backend=backend)
+    # Compare against each sample's own moments: the closed form applied to what was drawn.
+    m_true = sum(wk * s.mean(axis=0) for wk, s in zip(w, sets, strict=True))
+    s_true = sum(wk * s.std(axis=0) for wk, s in zip(w, sets, strict=True))
+    # GeomLoss anneals eps with one Sinkhorn step per scale, so its plan's target marginal
+    # (hence the mean) is only approximately met; the network simplex meets it exactly.
+    np.testing.assert_allclose(
+        res.particles.mean(axis=0), m_true, atol=1e-6 if backend == "exact" else 0.02
+    )
+    np.testing.assert_allclose(res.particles.std(axis=0), s_true, rtol=0.03)
+    # ... and against the population closed form, within sampling error.
+    np.testing.assert_allclose(res.particles.mean(axis=0), w @ means, atol=0.15)
+    np.testing.assert_allclose(res.particles.std(axis=0), w @ stds, rtol=0.08)
+
+
+def test_shared_noise_gaussians_give_the_exact_closed_form():
+    # X_k = m_k + s_k z with one z: the affine monotone maps are optimal, so the exact
+    # barycenter is m + s z particle for particle.
+    rng = np.random.default_rng(3)
+    z = rng.standard_normal((400, 2))
+    means = np.array([[1.0, 2.0], [-1.0, 0.0]])
+    stds = np.array([[0.5, 2.0], [1.5, 1.0]])
+    w = np.array([0.25, 0.75])
+    res = sot.barycenter([m + s * z for m, s in zip(means, stds, strict=True)], w, backend="exact")
+    np.testing.assert_allclose(res.particles, w @ means + (w @ stds) * z, atol=1e-9)
+
+
+@pytest.mark.parametrize("backend", BOTH)
+def test_weights_one_zero_give_back_the_first_set(backend):
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(200, 2)), rng.normal(size=(150, 2)) + 5
+    res = sot.barycenter([a, b], [1.0, 0.0], backend=backend)
+    np.testing.assert_array_equal(res.particles, a)
+    res = sot.barycenter([a, b], [0.0, 1.0], backend=backend)
+    np.testing.assert_array_equal(res.particles, b)
+
+
+@pytest.mark.parametrize("backend", BOTH)
+def test_barycenter_of_identical_sets_is_that_set(backend):
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(250, 2)) * [1.0, 0.3]
+    res = sot.barycenter([a, a, a], [0.2, 0.3, 0.5], backend=backend)
+    if backend == "exact":
+        np.testing.assert_allclose(res.particles, a, atol=1e-12)
+    else:
+        # Entropic maps of a set onto itself shrink by about blur^2 / spread^2 locally.
+        assert np.sqrt(np.mean(np.sum((res.particles - a) ** 2, axis=1))) < 0.05
+        np.testing.assert_allclose(res.particles.mean(axis=0), a.mean(axis=0), atol=1e-4)
+
+
+def test_w2_agrees_with_the_exact_assignment():
+    rng = np.random.default_rng(6)
+    x = rng.normal(size=(400, 2))
+    y = rng.normal(size=(400, 2)) * [1.0, 2.0] + 1.0
+    exact = _assignment_w2sq(x, y)
+    assert sot.w2(x, y, backend="exact") ** 2 == pytest.approx(exact, rel=1e-9)
+    for blur in (0.01, 0.05):
+        # Debiased Sinkhorn deviates from W2^2 by O(blur^2) per unit mass (smooth measures)
+        # plus the discreteness of the samples; 1% of W2^2 is far above both here.
+        sink = sot.w2(x, y, backend="sinkhorn", blur=blur) ** 2
+        assert abs(sink - exact) < 0.01 * exact + blur**2
+    assert sot.w2(x, x, backend="exact") == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("backend", BOTH)
+def test_monge_map_of_a_translation_is_the_translation(backend):
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(300, 2))
+    shift = np.array([2.0, -1.0])
+    t = sot.monge_map(x, x + shift, backend=backend)
+    assert t.shape == x.shape
+    tol = 1e-12 if backend == "exact" else 2e-2
+    np.testing.assert_allclose(t, x + shift, atol=tol)
+
+
+@pytest.mark.parametrize("backend", BOTH)
+def test_weighted_particles_equal_repeated_particles(backend):
+    rng = np.random.default_rng(8)
+    x = rng.normal(size=(60, 2))
+    counts = rng.integers(1, 4, size=60)
+    y = rng.normal(size=(200, 2)) + [1.0, 0.0]
+    weighted = sot.transport(x, y, x_weights=counts / counts.sum(), backend=backend)
+    repeated = sot.transport(np.repeat(x, counts, axis=0), y, backend=backend)
+    # Each repeated copy of x_i gets (a share of) x_i's image; their average is T(x_i).
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    avg = np.add.reduceat(repeated.mapped, starts, axis=0) / counts[:, None]
+    assert weighted.cost == pytest.approx(repeated.cost, rel=1e-6 if backend == "exact" else 1e-3)
+    np.testing.assert_allclose(weighted.mapped, avg, atol=1e-8 if backend == "exact" else 5e-3)
+
+
+def test_weighted_target_exact_matches_pot_barycentric_projection():
+    import ot
+
+    rng = np.random.default_rng(9)
+    x, y = rng.normal(size=(80, 2)), rng.normal(size=(120, 2)) * 2
+    a, b = rng.uniform(size=80), rng.uniform(size=120)
+    a, b = a / a.sum(), b / b.sum()
+    plan = ot.emd(a, b, cdist(x, y, "sqeuclidean"))
+    res = sot.transport(x, y, x_weights=a, y_weights=b, backend="exact")
+    np.testing.assert_allclose(res.mapped, plan @ y / a[:, None], atol=1e-9)
+    sink = sot.transport(x, y, x_weights=a, y_weights=b, backend="sinkhorn")
+    # The exact map moves the masses onto the target's mean; GeomLoss' annealed plan meets
+    # the target marginal only approximately (80 uneven masses, blur << spacing).
+    np.testing.assert_allclose(a @ res.mapped, b @ y, atol=1e-12)
+    np.testing.assert_allclose(a @ sink.mapped, b @ y, atol=0.06)
+    assert sink.cost == pytest.approx(res.cost, rel=0.02)
+
+
+def test_weighted_barycenter_keeps_reference_masses_and_moves_them():
+    rng = np.random.default_rng(10)
+    x = rng.normal(size=(150, 1))
+    xw = rng.uniform(0.5, 1.5, size=150)
+    xw /= xw.sum()
+    y = rng.normal(5.0, 1.0, size=(150, 1))
+    res = sot.barycenter([x, y], [0.6, 0.4], set_weights=[xw, None], backend="exact")
+    np.testing.assert_allclose(res.weights, xw)
+    mean_x = xw @ x[:, 0]
+    assert res.weights @ res.particles[:, 0] == pytest.approx(0.6 * mean_x + 0.4 * y.mean())
+
+
+def test_mccann_interpolation_endpoints_and_midpoint():
+    rng = np.random.default_rng(11)
+    x, y = rng.normal(size=(500, 1)), rng.exponential(size=(500, 1)) + 2
+    np.testing.assert_allclose(sot.mccann_interpolation(x, y, 0.0, backend="exact"), x)
+    end = sot.mccann_interpolation(x, y, 1.0, backend="exact")
+    np.testing.assert_allclose(np.sort(end[:, 0]), np.sort(y[:, 0]))
+    mid = sot.mccann_interpolation(x, y, 0.5, backend="exact")
+    np.testing.assert_allclose(np.sort(mid[:, 0]), 0.5 * (np.sort(x[:, 0]) + np.sort(y[:, 0])))
+    # A point on the geodesic splits the distance: W2(x, mid) = W2(mid, y) = W2(x, y) / 2.
+    d = sot.w2(x, y, backend="exact")
+    assert sot.w2(x, mid, backend="exact") == pytest.approx(d / 2, rel=1e-9)
+    with pytest.raises(ValueError):
+        sot.mccann_interpolation(x, y, 1.5)
+
+
+def test_interpolate_from_reference_is_wb_sprl_step():
+    rng = np.random.default_rng(12)
+    q = rng.normal(size=(200, 2))
+    mu, pj = rng.normal(size=(200, 2)) + [4, 0], rng.normal(size=(200, 2)) + [0, 3]
+    moved, maps = sot.interpolate_from_reference(q, [pj, mu], [0.2, 0.5], backend="exact")
+    expected = 0.3 * q + 0.2 * maps[0].mapped + 0.5 * maps[1].mapped
+    np.testing.assert_allclose(moved, expected)
+    assert [m.backend for m in maps] == ["exact", "exact"]
+    # An exact map pushes q onto its target, so the means mix with the same weights.
+    mix = 0.3 * q.mean(0) + 0.2 * pj.mean(0) + 0.5 * mu.mean(0)
+    np.testing.assert_allclose(moved.mean(axis=0), mix, atol=1e-9)
+    with pytest.raises(ValueError):
+        sot.interpolate_from_reference(q, [pj, mu], [0.7, 0.5])
+
+
+def test_barycenter_with_chosen_size_is_deterministic_and_accurate():
+    rng = np.random.default_rng(13)
+    a, b = rng.normal(size=(300, 1)), rng.normal(6.0, 2.0, size=(400, 1))
+    r1 = sot.barycenter([a, b], [0.5, 0.5], n=100, rng=np.random.default_rng(0), backend="exact")
+    r2 = sot.barycenter([a, b], [0.5, 0.5], n=100, rng=np.random.default_rng(0), backend="exact")
+    np.testing.assert_array_equal(r1.particles, r2.particles)
+    assert r1.particles.shape == (100, 1) and r1.weights is None
+    assert r1.particles.mean() == pytest.approx(0.5 * a.mean() + 0.5 * b.mean(), abs=1e-6)
+    assert r1.particles.std() == pytest.approx(0.5 * a.std() + 0.5 * b.std(), rel=0.05)
+
+
+def test_resolve_backend_auto_and_errors():
+    assert sot.resolve_backend(500, 500, 2, "auto") == "exact"
+    big = sot.resolve_backend(10_000, 10_000, 2, "auto")
+    assert big.startswith("sinkhorn/")
+    if sot.keops_available():
+        assert big.split("@")[0] == "sinkhorn/multiscale"
+        assert sot.resolve_backend(10_000, 10_000, 5, "sinkhorn").startswith("sinkhorn/online")
+    assert sot.resolve_backend(100, 100, 2, "sinkhorn").startswith("sinkhorn/tensorized")
+    with pytest.raises(ValueError):
+        sot.resolve_backend(10, 10, 2, "greedy")
+    with pytest.raises(ValueError):
+        sot.barycenter([np.zeros((3, 1)), np.zeros((3, 2))], [0.5, 0.5])
+    with pytest.raises(ValueError):
+        sot.barycenter([np.zeros((3, 1)), np.ones((3, 1))], [0.5, 0.6])
