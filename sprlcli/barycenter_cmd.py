@@ -185,7 +185,8 @@ def _render_table(report: dict[str, Any]) -> None:
         _fmt_vec(b["std"]),
         "",
     )
-    console = Console(file=sys.stdout)
+    # Off a terminal (pipes, files) rich would wrap at 80 columns and split the paths.
+    console = Console(file=sys.stdout, width=None if sys.stdout.isatty() else 160)
     console.print(table)
     s = report["seconds"]
     console.print(
