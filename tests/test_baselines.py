@@ -377,3 +377,27 @@ def test_params_forbid_unknown_keys(name):
     cls = type(CASES[name][0](0)) if name != "goal_gan" else GoalGAN
     with pytest.raises(ValueError):
         cls.Params(not_a_param=1)
+
+
+def test_plr_bootstraps_only_at_the_time_limit():
+    """With the horizon known, an episode cut at it bootstraps from V(s_T) (adding gamma V to
+    the last advantage); without it every episode end counts as a termination."""
+
+    def score(extras: dict) -> float:
+        vf = lambda o: np.ones(len(o))  # noqa: E731 - a critic that is too low: rewards are 2
+        cur = PLR(PLR.Params(lam=1.0), make_ctx(0, value_fn=vf, extras=extras))
+        c = np.array([[1.0, 2.0]])
+        for t in range(5):
+            obs = np.array([[1.0, 2.0, t]])
+            done = np.array([t == 4])
+            cur.observe_transitions(obs, np.zeros((1, 2)), np.full(1, 2.0), obs, done, c)
+        return float(cur.scores[0])
+
+    # deltas: 2 + 0.95 - 1 = 1.95 inside; last 1.95 (bootstrapped) or 2 - 1 = 1 (terminal)
+    def advantages(deltas):  # A_t = sum_k (gamma lambda)^k delta_{t+k}, lambda = 1
+        return np.array([sum(0.95**k * d for k, d in enumerate(deltas[t:])) for t in range(5)])
+
+    adv_trunc = advantages(np.full(5, 1.95))
+    adv_term = advantages(np.array([1.95, 1.95, 1.95, 1.95, 1.0]))
+    assert score({"horizon": 5}) == pytest.approx(adv_trunc.mean())
+    assert score({}) == pytest.approx(adv_term.mean())
