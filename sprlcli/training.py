@@ -100,6 +100,8 @@ class Session:
             policy_fn=lambda obs: holder["agent"].predict(obs, deterministic=True),
             initial_obs_fn=env.initial_observations,
             steps_per_iteration=t.steps_per_iteration,
+            # PLR / VDS bootstrap through time-limit ends but not through terminations.
+            extras={"horizon": env.horizon},
         )
         curriculum = cur_cls(cur_cls.Params.model_validate(cfg.curriculum.params), ctx)
         space = env.context_space
