@@ -1,0 +1,514 @@
+"""Reproduction specs: one pinned YAML file per paper experiment, expanded into runs.
+
+A spec names the env, its targets mu, the agent and every curriculum with all their
+hyperparameters, the seeds, the training budget, the evaluation protocol and the paper's
+claims. Profiles (``paper``, ``quick``, ``smoke``) override the budget, the seeds and the
+subset of curricula / targets. :func:`expand` turns spec x profile x targets x curricula x
+seeds into :class:`RunSpec` items whose ids are ``{target}/{curriculum}/seed{n}``.
+
+Bundled specs live in ``reproductions/`` at the repository root; :func:`find_spec` looks
+there (relative to this package, which covers editable installs and source checkouts), then
+in the directories of the ``SPRL_REPRODUCTIONS`` environment variable (``os.pathsep``
+separated), then in a ``reproductions`` folder of the current directory.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import hashlib
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from sprlcli.config import RunConfig, load_yaml
+from sprlcli.errors import ConfigError
+
+REPRODUCTIONS_ENV = "SPRL_REPRODUCTIONS"
+REQUIRED_PROFILES = ("paper",)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+def _seed_list(v: Any) -> Any:
+    """``10`` means seeds 0..9; a list is taken as given."""
+    if isinstance(v, bool):
+        return v
+    if isinstance(v, int):
+        if v < 1:
+            raise ValueError("a seed count must be at least 1")
+        return list(range(v))
+    return v
+
+
+class EnvSpec(_Strict):
+    name: str = Field(description="env plugin")
+    params: dict[str, Any] = Field(default_factory=dict, description="env parameters")
+
+
+class TargetSpec(_Strict):
+    """One target of the experiment; ``name`` is the first part of the run ids."""
+
+    name: str
+    target: str | None = Field(None, description="the env's named target; None: same as name")
+    env_params: dict[str, Any] = Field(
+        default_factory=dict, description="env parameters for this target (e.g. a variant)"
+    )
+    description: str = ""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_name(cls, v: Any) -> Any:
+        return {"name": v} if isinstance(v, str) else v
+
+    @property
+    def env_target(self) -> str:
+        return self.target or self.name
+
+
+class AgentSpec(_Strict):
+    name: str
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class TrainSpec(_Strict):
+    """The budget of every run (RunConfig.train without the seed)."""
+
+    iterations: int = Field(ge=1)
+    steps_per_iteration: int = Field(ge=1, description="n_step")
+    n_offset: int = Field(ge=0)
+    n_envs: int = Field(8, ge=1)
+    eval_every: int = Field(5, ge=0)
+    eval_episodes: int = Field(ge=1)
+    checkpoint_every: int = Field(1, ge=1)
+    threads: int = Field(1, ge=1)
+    device: str = "cpu"
+
+
+class ProfileSpec(_Strict):
+    """Overrides of the spec for a smaller (or the full) budget."""
+
+    description: str = ""
+    iterations: int | None = Field(None, ge=1)
+    steps_per_iteration: int | None = Field(None, ge=1)
+    n_offset: int | None = Field(None, ge=0)
+    n_envs: int | None = Field(None, ge=1)
+    eval_every: int | None = Field(None, ge=0)
+    eval_episodes: int | None = Field(None, ge=1)
+    checkpoint_every: int | None = Field(None, ge=1)
+    seeds: list[int] | None = None
+    curricula: list[str] | None = Field(None, description="subset of the spec's curricula")
+    targets: list[str] | None = Field(None, description="subset of the spec's targets")
+    agent_params: dict[str, Any] = Field(default_factory=dict, description="merged into agent")
+    curriculum_params: dict[str, dict[str, Any]] = Field(
+        default_factory=dict, description="per curriculum, merged into its params"
+    )
+    enforce_claims: bool = Field(
+        True, description="False: claims are shown but do not set the exit code"
+    )
+
+    _seeds = field_validator("seeds", mode="before")(_seed_list)
+
+
+class EvaluationSpec(_Strict):
+    metric: str = Field(description="metrics.csv column compared (e.g. eval_discounted_return)")
+    final_last: int = Field(
+        3, ge=1, description="final value = mean over the last K evaluations of a run"
+    )
+    extra_metrics: list[str] = Field(
+        default_factory=list, description="further columns shown in the report"
+    )
+    protocol: str = Field("", description="the evaluation protocol in words")
+
+    @field_validator("metric", "extra_metrics")
+    @classmethod
+    def _column(cls, v: Any) -> Any:
+        for m in [v] if isinstance(v, str) else v:
+            if not re.fullmatch(r"(eval|train|cur)_[A-Za-z0-9_]+", m):
+                raise ValueError(
+                    f"'{m}' is not a metrics.csv column name (eval_*, train_* or cur_*)"
+                )
+        return v
+
+
+ClaimKind = Literal["greater", "not_greater", "above", "below", "approx"]
+ClaimTest = Literal["welch", "ttest_1samp", "mean"]
+_DEFAULT_TEST: dict[str, str] = {
+    "greater": "welch",
+    "not_greater": "welch",
+    "above": "ttest_1samp",
+    "below": "ttest_1samp",
+    "approx": "mean",
+}
+_ALLOWED_TESTS: dict[str, tuple[str, ...]] = {
+    "greater": ("welch",),
+    "not_greater": ("welch",),
+    "above": ("ttest_1samp", "mean"),
+    "below": ("ttest_1samp", "mean"),
+    "approx": ("mean",),
+}
+
+
+class ClaimSpec(_Strict):
+    """A claim of the paper, checked over seeds on the final metric.
+
+    * ``greater``: a beats b (one-sided Welch t-test, p < alpha);
+    * ``not_greater``: a does not beat b (the same test is not significant, p >= alpha);
+    * ``above`` / ``below``: a's mean is above / below ``value`` (one-sided one-sample
+      t-test, or ``mean``: the mean alone);
+    * ``approx``: a's mean is within ``tol`` of ``value`` (no test).
+    """
+
+    id: str
+    text: str
+    kind: ClaimKind
+    a: str = Field(description="curriculum")
+    b: str | None = Field(None, description="curriculum compared against (greater, not_greater)")
+    value: float | None = None
+    tol: float | None = Field(None, ge=0)
+    metric: str | None = Field(None, description="None: the evaluation metric")
+    targets: list[str] | None = Field(None, description="None: every target of the spec")
+    test: ClaimTest | None = None
+    alpha: float = Field(0.05, gt=0, lt=1)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _target_alias(cls, v: Any) -> Any:
+        if isinstance(v, dict) and "target" in v:
+            v = dict(v)
+            t = v.pop("target")
+            v.setdefault("targets", [t] if isinstance(t, str) else t)
+        return v
+
+    @model_validator(mode="after")
+    def _fields_for_kind(self) -> ClaimSpec:
+        need = {
+            "greater": ("b",),
+            "not_greater": ("b",),
+            "above": ("value",),
+            "below": ("value",),
+            "approx": ("value", "tol"),
+        }[self.kind]
+        missing = [f for f in need if getattr(self, f) is None]
+        if missing:
+            raise ValueError(f"a '{self.kind}' claim needs {' and '.join(missing)}")
+        if self.test is None:
+            self.test = _DEFAULT_TEST[self.kind]  # type: ignore[assignment]
+        if self.test not in _ALLOWED_TESTS[self.kind]:
+            raise ValueError(
+                f"test '{self.test}' does not apply to a '{self.kind}' claim; allowed: "
+                + ", ".join(_ALLOWED_TESTS[self.kind])
+            )
+        return self
+
+
+class Spec(_Strict):
+    name: str
+    description: str = ""
+    paper: str = Field("", description="where in the paper the experiment is")
+    env: EnvSpec
+    targets: list[TargetSpec] = Field(min_length=1)
+    agent: AgentSpec
+    curricula: dict[str, dict[str, Any]] = Field(min_length=1)
+    seeds: list[int]
+    train: TrainSpec
+    evaluation: EvaluationSpec
+    profiles: dict[str, ProfileSpec]
+    claims: list[ClaimSpec] = Field(default_factory=list)
+    validated_with: dict[str, str] = Field(default_factory=dict)
+    notes: str = ""
+
+    _seeds = field_validator("seeds", mode="before")(_seed_list)
+
+    @field_validator("curricula", mode="before")
+    @classmethod
+    def _none_params(cls, v: Any) -> Any:
+        if isinstance(v, dict):
+            return {k: ({} if p is None else p) for k, p in v.items()}
+        return v
+
+    @field_validator("profiles", mode="before")
+    @classmethod
+    def _none_profile(cls, v: Any) -> Any:
+        if isinstance(v, dict):
+            return {k: ({} if p is None else p) for k, p in v.items()}
+        return v
+
+    def target(self, name: str) -> TargetSpec:
+        return next(t for t in self.targets if t.name == name)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _yaml_path(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for p in loc:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out or "(top level)"
+
+
+def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The pydantic model that holds the field at ``loc`` (for listing allowed keys)."""
+    ann: Any = Spec
+    for p in loc:
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            field = ann.model_fields.get(str(p))
+            if field is None:
+                return None
+            ann = field.annotation
+            continue
+        origin = get_origin(ann)
+        args = [a for a in get_args(ann) if a is not type(None)]
+        if origin in (list, dict) and args:
+            ann = args[-1]
+        elif args:  # Optional[X]
+            ann = args[0]
+            if get_origin(ann) in (list, dict):
+                ann = get_args(ann)[-1]
+        else:
+            return None
+    return ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+
+
+def format_spec_errors(exc: ValidationError, file: str) -> str:
+    parts = []
+    for err in exc.errors():
+        loc = tuple(err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "extra_forbidden":
+            model = _model_at(loc[:-1])
+            allowed = list(model.model_fields) if model else []
+            close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+            msg = "unknown key" + (f"; did you mean '{close[0]}'?" if close else "")
+            if allowed:
+                msg += f" Allowed: {', '.join(allowed)}"
+        elif err["type"] == "missing":
+            msg = "required key missing"
+        elif "input" in err and err["type"] not in ("value_error",):
+            msg += f" (got {err['input']!r})"
+        parts.append(f"{_yaml_path(loc)}: {msg}")
+    return f"invalid reproduction spec {file}: " + "; ".join(parts) + "."
+
+
+def _fail(file: str, path: str, msg: str, allowed: list[str] | None = None) -> ConfigError:
+    text = f"invalid reproduction spec {file}: {path}: {msg}."
+    if allowed is not None:
+        text += f" Allowed: {', '.join(allowed) or 'none'}."
+    return ConfigError(text)
+
+
+def check_spec(spec: Spec, file: str) -> None:
+    """Cross-references: profile subsets, claim curricula and targets name existing ones."""
+    curricula = list(spec.curricula)
+    targets = [t.name for t in spec.targets]
+    if len(set(targets)) != len(targets):
+        raise _fail(file, "targets", "target names must be unique")
+    for name in REQUIRED_PROFILES:
+        if name not in spec.profiles:
+            raise _fail(file, "profiles", f"the '{name}' profile is required")
+    for pname, prof in spec.profiles.items():
+        for i, c in enumerate(prof.curricula or []):
+            if c not in spec.curricula:
+                raise _fail(
+                    file, f"profiles.{pname}.curricula[{i}]", f"unknown curriculum '{c}'", curricula
+                )
+        for c in prof.curriculum_params:
+            if c not in spec.curricula:
+                raise _fail(
+                    file,
+                    f"profiles.{pname}.curriculum_params.{c}",
+                    f"unknown curriculum '{c}'",
+                    curricula,
+                )
+        for i, t in enumerate(prof.targets or []):
+            if t not in targets:
+                raise _fail(file, f"profiles.{pname}.targets[{i}]", f"unknown target '{t}'", targets)
+    ids = [c.id for c in spec.claims]
+    for i, claim in enumerate(spec.claims):
+        if ids.count(claim.id) > 1:
+            raise _fail(file, f"claims[{i}].id", f"claim id '{claim.id}' is used twice")
+        for field in ("a", "b"):
+            name = getattr(claim, field)
+            if name is not None and name not in spec.curricula:
+                raise _fail(file, f"claims[{i}].{field}", f"unknown curriculum '{name}'", curricula)
+        for j, t in enumerate(claim.targets or []):
+            if t not in targets:
+                raise _fail(file, f"claims[{i}].targets[{j}]", f"unknown target '{t}'", targets)
+
+
+def load_spec(path: Path) -> Spec:
+    """Read and validate a spec file; every error names the file and the YAML path."""
+    path = Path(path)
+    data = load_yaml(path)
+    try:
+        spec = Spec.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_spec_errors(exc, str(path))) from None
+    check_spec(spec, str(path))
+    return spec
+
+
+def spec_dirs() -> list[Path]:
+    """Where bundled specs are looked up, in order."""
+    dirs = [Path(__file__).resolve().parents[1] / "reproductions"]
+    for part in os.environ.get(REPRODUCTIONS_ENV, "").split(os.pathsep):
+        if part:
+            dirs.append(Path(part))
+    dirs.append(Path.cwd() / "reproductions")
+    return dirs
+
+
+def bundled_specs() -> dict[str, Path]:
+    found: dict[str, Path] = {}
+    for d in spec_dirs():
+        if d.is_dir():
+            for f in sorted(d.glob("*.yaml")):
+                found.setdefault(f.stem, f)
+    return found
+
+
+def find_spec(name_or_file: str) -> Path:
+    """A spec file path, or the bundled spec of that name."""
+    p = Path(name_or_file)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.exists():
+            raise ConfigError(f"reproduction spec {p} does not exist.")
+        return p
+    specs = bundled_specs()
+    if name_or_file in specs:
+        return specs[name_or_file]
+    close = difflib.get_close_matches(name_or_file, list(specs), n=1)
+    hint = f" Did you mean '{close[0]}'?" if close else ""
+    where = ", ".join(str(d) for d in spec_dirs())
+    raise ConfigError(
+        f"no reproduction spec named '{name_or_file}'.{hint} Bundled: "
+        f"{', '.join(specs) or 'none'} (looked in {where}; set {REPRODUCTIONS_ENV} to add "
+        "folders), or give the path of a .yaml file."
+    )
+
+
+def spec_digest(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------- expansion
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of an experiment: ``{target}/{curriculum}/seed{n}``."""
+
+    run_id: str
+    target: str
+    curriculum: str
+    seed: int
+    config: RunConfig
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``'0-2'`` -> [0, 1, 2]; ``'0,3,5-6'`` -> [0, 3, 5, 6]."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if not m:
+            raise ConfigError(
+                f"--seeds '{text}': '{part}' is not a seed or a range (use e.g. 0-2 or 0,3,5-6)."
+            )
+        lo = int(m.group(1))
+        hi = int(m.group(2)) if m.group(2) is not None else lo
+        if hi < lo:
+            raise ConfigError(f"--seeds '{text}': the range {part} is empty.")
+        seeds.extend(s for s in range(lo, hi + 1) if s not in seeds)
+    if not seeds:
+        raise ConfigError(f"--seeds '{text}' names no seed.")
+    return seeds
+
+
+def parse_only(text: str, spec: Spec, profile: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    allowed = list(spec.curricula)
+    for n in names:
+        if n not in spec.curricula:
+            close = difflib.get_close_matches(n, allowed, n=1)
+            hint = f" Did you mean '{close[0]}'?" if close else ""
+            raise ConfigError(
+                f"--only: spec '{spec.name}' has no curriculum '{n}'.{hint} "
+                f"Allowed: {', '.join(allowed)}."
+            )
+    return names
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def profile_of(spec: Spec, profile: str) -> ProfileSpec:
+    if profile not in spec.profiles:
+        raise ConfigError(
+            f"spec '{spec.name}' has no profile '{profile}'. Allowed: {', '.join(spec.profiles)}."
+        )
+    return spec.profiles[profile]
+
+
+def expand(
+    spec: Spec,
+    profile: str = "paper",
+    seeds: list[int] | None = None,
+    only: list[str] | None = None,
+) -> list[RunSpec]:
+    """Every run of ``spec`` under ``profile``, in a fixed order (target, curriculum, seed).
+
+    ``seeds`` replaces the profile's seeds; ``only`` keeps those curricula (of the profile's
+    subset, or of the spec when the profile names none).
+    """
+    prof = profile_of(spec, profile)
+    train = spec.train.model_dump()
+    for key in TrainSpec.model_fields:
+        value = getattr(prof, key, None)
+        if value is not None:
+            train[key] = value
+    curricula = prof.curricula or list(spec.curricula)
+    if only is not None:
+        curricula = [c for c in curricula if c in only]
+        extra = [c for c in only if c not in curricula]
+        if extra:
+            raise ConfigError(
+                f"--only {','.join(extra)}: not in profile '{profile}' of spec '{spec.name}'. "
+                f"Allowed: {', '.join(prof.curricula or list(spec.curricula))}."
+            )
+    targets = prof.targets or [t.name for t in spec.targets]
+    seed_list = seeds if seeds is not None else (prof.seeds or spec.seeds)
+    agent_params = _merge(spec.agent.params, prof.agent_params)
+    runs = []
+    for tname in targets:
+        t = spec.target(tname)
+        env_params = _merge(spec.env.params, t.env_params)
+        for cname in curricula:
+            cparams = _merge(spec.curricula[cname], prof.curriculum_params.get(cname, {}))
+            for seed in seed_list:
+                cfg = RunConfig.model_validate(
+                    {
+                        "env": {"name": spec.env.name, "target": t.env_target, "params": env_params},
+                        "agent": {"name": spec.agent.name, "params": agent_params},
+                        "curriculum": {"name": cname, "params": cparams},
+                        "train": {**train, "seed": seed},
+                    }
+                )
+                runs.append(RunSpec(f"{tname}/{cname}/seed{seed}", tname, cname, seed, cfg))
+    return runs
