@@ -172,8 +172,8 @@ def _validate(path: Path, particles: np.ndarray, weights: np.ndarray | None) -> 
         row = int(np.argwhere(bad)[0][0])
         raise _fail(
             path,
-            f"contains NaN or infinite values ({int(bad.sum())} entries, first in particle "
-            f"{row}); remove or fix them.",
+            f"contains NaN or infinite values ({int(bad.sum())} of them, the first in row "
+            f"{row + 1}); remove or fix them.",
         )
     if weights is not None:
         weights = np.asarray(weights, dtype=np.float64).reshape(-1)
