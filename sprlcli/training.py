@@ -30,7 +30,6 @@ from sprlcli.api import (
     AgentContext,
     CurriculumContext,
     EnvPlugin,
-    EpisodeBatch,
 )
 from sprlcli.config import RunConfig
 from sprlcli.evaluation import evaluate
@@ -178,7 +177,7 @@ class Session:
         start = time.perf_counter()
         self.agent.learn(t.steps_per_iteration, callback=callback)
         learn_s = time.perf_counter() - start
-        batch = EpisodeBatch.from_records(self.vec.pop_finished(), self.env.context_space.dim)
+        batch = self.vec.pop_finished_batch(self.env.context_space.dim)
         self.curriculum.observe(batch)
         self.iteration += 1
         row: dict[str, Any] = {

@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
-from sprlcli.api import BatchEnv, EpisodeRecord
+from sprlcli.api import BatchEnv, EpisodeBatch, EpisodeRecord
 
 ContextSource = Callable[[int], np.ndarray]
 TransitionHook = Callable[
@@ -48,21 +48,25 @@ class CurriculumVecEnv(VecEnv):
         self._obs = np.zeros((n, *batch.observation_space.shape), dtype=np.float32)
         self._initial_obs = self._obs.copy()
         self._actions: np.ndarray | None = None
-        self.finished: list[EpisodeRecord] = []
+        # Per step with finished episodes: (contexts, disc, ret, success, len, initial_obs).
+        self._finished: list[tuple[np.ndarray, ...]] = []
         self.total_steps = 0
 
     # -- VecEnv API ---------------------------------------------------------------------------
 
     def reset(self) -> np.ndarray:
-        idx = np.arange(self.num_envs)
-        self._reset_slots(idx)
-        return self._obs.copy()
+        self._obs = self._obs.copy()  # an earlier caller may still hold the old array
+        self._reset_slots(np.arange(self.num_envs))
+        return self._obs
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
 
     def step_wait(self):
         obs, rew, term, trunc, succ = self.batch.step(self._actions)
+        # One copy into an array this env owns: SB3 keeps it as its last observation while
+        # _reset_slots writes the new episodes' first observations into it.
+        obs = np.array(obs, dtype=np.float32)
         self.total_steps += self.num_envs
         self._ret += rew
         self._disc += self._discount * rew
@@ -76,27 +80,34 @@ class CurriculumVecEnv(VecEnv):
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         idx = np.flatnonzero(done)
         if idx.size:
-            for i in idx:
-                self.finished.append(
-                    EpisodeRecord(
-                        context=self.contexts[i].copy(),
-                        discounted_return=float(self._disc[i]),
-                        ret=float(self._ret[i]),
-                        success=bool(self._success[i]),
-                        length=int(self._len[i]),
-                        initial_obs=self._initial_obs[i].copy(),
-                    )
-                )
+            self._record(idx)
+            terminal = obs[idx]  # fancy indexing copies: the resets below overwrite obs[idx]
+            time_limit = (trunc[idx] & ~term[idx]).tolist()
+            success = self._success[idx].tolist()
+            for j, i in enumerate(idx.tolist()):
                 infos[i] = {
-                    "terminal_observation": obs[i].copy(),
-                    "TimeLimit.truncated": bool(trunc[i] and not term[i]),
-                    "is_success": bool(self._success[i]),
+                    "terminal_observation": terminal[j],
+                    "TimeLimit.truncated": time_limit[j],
+                    "is_success": success[j],
                 }
             self._obs = obs
             self._reset_slots(idx)
         else:
             self._obs = obs
-        return self._obs.copy(), rew.astype(np.float32), done, infos
+        return self._obs, rew.astype(np.float32), done, infos
+
+    def _record(self, idx: np.ndarray) -> None:
+        """Keep the finished episodes of slots ``idx`` as arrays (records are built on pop)."""
+        self._finished.append(
+            (
+                self.contexts[idx],
+                self._disc[idx],
+                self._ret[idx],
+                self._success[idx],
+                self._len[idx],
+                self._initial_obs[idx],
+            )
+        )
 
     def _reset_slots(self, idx: np.ndarray) -> None:
         contexts = np.asarray(self.context_source(len(idx)), dtype=np.float64)
@@ -111,9 +122,45 @@ class CurriculumVecEnv(VecEnv):
         self._len[idx] = 0
         self._success[idx] = False
 
+    @property
+    def finished(self) -> list[EpisodeRecord]:
+        """The episodes finished since the last pop, in the order they finished."""
+        return [
+            EpisodeRecord(
+                context=c.copy(),
+                discounted_return=float(d),
+                ret=float(r),
+                success=bool(s),
+                length=int(n),
+                initial_obs=o.copy(),
+            )
+            for chunk in self._finished
+            for c, d, r, s, n, o in zip(*chunk, strict=True)
+        ]
+
     def pop_finished(self) -> list[EpisodeRecord]:
-        out, self.finished = self.finished, []
+        out = self.finished
+        self._finished = []
         return out
+
+    def pop_finished_batch(self, dim: int) -> EpisodeBatch:
+        """The episodes finished since the last pop as one :class:`EpisodeBatch` (no records).
+
+        Equal to ``EpisodeBatch.from_records(self.pop_finished(), dim)``, built from the
+        per-step arrays with one concatenation per field.
+        """
+        chunks, self._finished = self._finished, []
+        if not chunks:
+            return EpisodeBatch.from_records([], dim)
+        c, d, r, s, n, o = (np.concatenate(f) for f in zip(*chunks, strict=True))
+        return EpisodeBatch(
+            contexts=c.astype(float, copy=False),
+            discounted_returns=d,
+            returns=r,
+            successes=s,
+            lengths=n,
+            initial_obs=o,
+        )
 
     def close(self) -> None:
         self.batch.close()
