@@ -65,9 +65,7 @@ def _degenerate_p(holds: bool) -> float:
     return 0.0 if holds else 1.0
 
 
-def check_claim(
-    claim: ClaimSpec, a: list[float], b: list[float] | None = None
-) -> dict[str, Any]:
+def check_claim(claim: ClaimSpec, a: list[float], b: list[float] | None = None) -> dict[str, Any]:
     """Evaluate ``claim`` on final values of curriculum a (and b); a JSON-ready dict.
 
     ``status`` is 'pass', 'fail' or 'not_checked' (too few seeds for the test).
@@ -115,10 +113,14 @@ def check_claim(
     elif claim.kind in ("above", "below"):
         alt = "greater" if claim.kind == "above" else "less"
         holds = (
-            float(np.mean(xa)) > claim.value
-            if claim.kind == "above"
-            else float(np.mean(xa)) < claim.value
-        ) if len(xa) else False
+            (
+                float(np.mean(xa)) > claim.value
+                if claim.kind == "above"
+                else float(np.mean(xa)) < claim.value
+            )
+            if len(xa)
+            else False
+        )
         if claim.test == "mean":
             if not len(xa):
                 out["reason"] = "no runs"
@@ -240,8 +242,14 @@ def build_report(exp: Experiment) -> dict[str, Any]:
             b = _finals_for(exp, finals, t, claim.b, metric, ev.final_last) if claim.b else None
             res = check_claim(claim, a, b)
             res.update(target=t, metric=metric)
-            if t not in targets or claim.a not in curricula or (claim.b and claim.b not in curricula):
-                res.update(status="not_checked", reason="the runs it compares are not in this experiment")
+            if (
+                t not in targets
+                or claim.a not in curricula
+                or (claim.b and claim.b not in curricula)
+            ):
+                res.update(
+                    status="not_checked", reason="the runs it compares are not in this experiment"
+                )
             claims.append(res)
     complete = all(r.complete for r in exp.runs)
     return {
@@ -331,7 +339,9 @@ def render_tables(report: dict[str, Any], console) -> None:
             mine = [c for c in claims if r["curriculum"] in (c["a"], c["b"])]
             marks = " ".join(f"{c['id']} {_claim_short(c)}" for c in mine)
             n = r[f"{metric}_n"]
-            seeds = f"{n}" + (f" ({r['complete']}/{r['seeds']} done)" if r["complete"] < r["seeds"] else "")
+            seeds = f"{n}" + (
+                f" ({r['complete']}/{r['seeds']} done)" if r["complete"] < r["seeds"] else ""
+            )
             table.add_row(
                 r["curriculum"],
                 _fmt(r[f"{metric}_mean"], r[f"{metric}_sem"]),
@@ -405,8 +415,27 @@ def render_csv(report: dict[str, Any]) -> str:
 
 def render_claims_csv(report: dict[str, Any]) -> str:
     buf = io.StringIO()
-    cols = ["target", "id", "status", "kind", "a", "b", "value", "tol", "metric", "test",
-            "alpha", "n_a", "n_b", "mean_a", "mean_b", "statistic", "p_value", "reason", "text"]
+    cols = [
+        "target",
+        "id",
+        "status",
+        "kind",
+        "a",
+        "b",
+        "value",
+        "tol",
+        "metric",
+        "test",
+        "alpha",
+        "n_a",
+        "n_b",
+        "mean_a",
+        "mean_b",
+        "statistic",
+        "p_value",
+        "reason",
+        "text",
+    ]
     writer = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
     writer.writeheader()
     writer.writerows(report["claims"])

@@ -114,8 +114,9 @@ def plan(
         key = (r.target, r.curriculum)
         path = exp / "runs" / r.run_id
         if key in missing:
-            items.append({"run": r, "path": path, "state": "missing", "done": 0,
-                          "reason": missing[key]})
+            items.append(
+                {"run": r, "path": path, "state": "missing", "done": 0, "reason": missing[key]}
+            )
             continue
         base = resolved[key]
         cfg = base.model_copy(update={"train": base.train.model_copy(update={"seed": r.seed})})
@@ -154,8 +155,13 @@ def _write_experiment(p: dict[str, Any]) -> None:
         r = it["run"]
         runs.setdefault(
             r.run_id,
-            {"run_id": r.run_id, "target": r.target, "curriculum": r.curriculum,
-             "seed": r.seed, "path": str(Path("runs") / r.run_id)},
+            {
+                "run_id": r.run_id,
+                "target": r.target,
+                "curriculum": r.curriculum,
+                "seed": r.seed,
+                "path": str(Path("runs") / r.run_id),
+            },
         )
     order = {t.name: i for i, t in enumerate(p["spec"].targets)}
     corder = {c: i for i, c in enumerate(p["spec"].curricula)}
@@ -264,8 +270,11 @@ def _print_plan(p: dict[str, Any], json_out: bool) -> None:
         for it in p["items"]
     ]
     if json_out:
-        print(json.dumps({"experiment": str(p["exp"]), "profile": p["profile"], "runs": rows},
-                         indent=2))
+        print(
+            json.dumps(
+                {"experiment": str(p["exp"]), "profile": p["profile"], "runs": rows}, indent=2
+            )
+        )
         return
     table = Table(title=f"{p['spec'].name} (profile {p['profile']}) -> {p['exp']} (dry run)")
     for col in ("run", "state", "iterations"):
@@ -277,8 +286,11 @@ def _print_plan(p: dict[str, Any], json_out: bool) -> None:
     out.print(
         f"{len(rows)} runs: {n['complete']} complete (skipped), {n['resume']} to resume, "
         f"{n['restart'] + n['new']} to start"
-        + (f", {sum(r['state'] == 'missing' for r in rows)} missing a plugin" if
-           any(r["state"] == "missing" for r in rows) else "")
+        + (
+            f", {sum(r['state'] == 'missing' for r in rows)} missing a plugin"
+            if any(r["state"] == "missing" for r in rows)
+            else ""
+        )
         + "."
     )
 
@@ -320,7 +332,8 @@ def reproduce(
     Exit 0: all runs complete and every enforced claim holds (or was not checked);
     1: some runs failed (see their log.txt); 5: all runs complete but a claim failed.
     """
-    from sprlcli import launch, report as rep
+    from sprlcli import launch
+    from sprlcli import report as rep
 
     if launcher not in ("local", "ray"):
         raise ConfigError(f"--launcher '{launcher}': allowed: local, ray.")
@@ -398,9 +411,7 @@ def reproduce(
 def report(
     exp_dir: Annotated[Path, typer.Argument(help="An experiment folder of sprl reproduce.")],
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
-    format_: Annotated[
-        str, typer.Option("--format", help="table (default), md or csv.")
-    ] = "table",
+    format_: Annotated[str, typer.Option("--format", help="table (default), md or csv.")] = "table",
     plots: Annotated[bool, typer.Option(help="Rewrite the PNG plots.")] = True,
 ) -> int:
     """Tables, claim checks and plots of an experiment folder, at any time.

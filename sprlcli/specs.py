@@ -329,7 +329,9 @@ def check_spec(spec: Spec, file: str) -> None:
                 )
         for i, t in enumerate(prof.targets or []):
             if t not in targets:
-                raise _fail(file, f"profiles.{pname}.targets[{i}]", f"unknown target '{t}'", targets)
+                raise _fail(
+                    file, f"profiles.{pname}.targets[{i}]", f"unknown target '{t}'", targets
+                )
     ids = [c.id for c in spec.claims]
     for i, claim in enumerate(spec.claims):
         if ids.count(claim.id) > 1:
@@ -504,7 +506,11 @@ def expand(
             for seed in seed_list:
                 cfg = RunConfig.model_validate(
                     {
-                        "env": {"name": spec.env.name, "target": t.env_target, "params": env_params},
+                        "env": {
+                            "name": spec.env.name,
+                            "target": t.env_target,
+                            "params": env_params,
+                        },
                         "agent": {"name": spec.agent.name, "params": agent_params},
                         "curriculum": {"name": cname, "params": cparams},
                         "train": {**train, "seed": seed},

@@ -1,0 +1,307 @@
+"""`sprl reproduce` / `sprl report` end to end on a tiny spec, claim checks, launchers."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy import stats
+
+from sprlcli.report import check_claim, final_value, mean_sem, pick_iterations
+from sprlcli.specs import ClaimSpec
+
+TRAIN = {
+    "iterations": 1,
+    "steps_per_iteration": 512,
+    "n_offset": 0,
+    "n_envs": 4,
+    "eval_every": 0,
+    "eval_episodes": 4,
+}
+
+
+def tiny_spec(curricula=("default", "random"), seeds=2, claims=None, **train) -> dict:
+    return {
+        "name": "tiny",
+        "env": {"name": "point_mass"},
+        "targets": ["mu1"],
+        "agent": {"name": "ppo", "params": {"n_epochs": 1, "batch_size": 128}},
+        "curricula": {c: {} for c in curricula},
+        "seeds": seeds,
+        "train": {**TRAIN, **train},
+        "evaluation": {
+            "metric": "eval_discounted_return",
+            "final_last": 1,
+            "extra_metrics": ["eval_success_rate"],
+        },
+        "profiles": {"paper": {}},
+        "claims": claims
+        if claims is not None
+        else [
+            {
+                "id": "holds",
+                "text": "returns are below 1e9",
+                "kind": "below",
+                "a": "random",
+                "value": 1e9,
+                "test": "mean",
+            },
+            {
+                "id": "breaks",
+                "text": "returns are above 1e9",
+                "kind": "above",
+                "a": "default",
+                "value": 1e9,
+                "test": "mean",
+            },
+            {
+                "id": "welch",
+                "text": "random beats default",
+                "kind": "greater",
+                "a": "random",
+                "b": "default",
+            },
+        ],
+    }
+
+
+def write_spec(tmp_path: Path, data: dict, name: str = "tiny.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+# --------------------------------------------------------------------------- claims (pure)
+
+
+def claim(**kw) -> ClaimSpec:
+    return ClaimSpec.model_validate({"id": "c", "text": "t", "a": "x", **kw})
+
+
+def test_welch_claim_matches_scipy_and_direction():
+    rng = np.random.default_rng(0)
+    a = list(rng.normal(5.0, 1.0, 10))
+    b = list(rng.normal(3.0, 1.0, 10))
+    res = check_claim(claim(kind="greater", b="y"), a, b)
+    ref = stats.ttest_ind(a, b, equal_var=False, alternative="greater")
+    assert res["status"] == "pass" and res["p_value"] == pytest.approx(ref.pvalue)
+    assert res["p_value"] < 1e-3 and res["test"] == "welch"
+    # the reverse direction is not significant, so "b does not beat a" holds
+    rev = check_claim(claim(kind="greater", b="y"), b, a)
+    assert rev["status"] == "fail" and rev["p_value"] > 0.99
+    assert check_claim(claim(kind="not_greater", b="y"), b, a)["status"] == "pass"
+    assert check_claim(claim(kind="not_greater", b="y"), a, b)["status"] == "fail"
+
+
+def test_claim_edge_cases():
+    # zero variance on both sides: the means decide
+    res = check_claim(claim(kind="greater", b="y"), [1.0, 1.0], [0.0, 0.0])
+    assert res["status"] == "pass" and res["p_value"] == 0.0
+    # too few seeds for a t-test
+    res = check_claim(claim(kind="greater", b="y"), [1.0], [0.0, 0.5])
+    assert res["status"] == "not_checked" and "2 seeds" in res["reason"]
+    # one-sample t-test below a value
+    res = check_claim(
+        claim(kind="below", value=0.1, metric="eval_success_rate"), [0.0, 0.02, 0.01], None
+    )
+    ref = stats.ttest_1samp([0.0, 0.02, 0.01], 0.1, alternative="less")
+    assert res["status"] == "pass" and res["p_value"] == pytest.approx(ref.pvalue)
+    assert check_claim(claim(kind="below", value=0.1), [0.0, 0.0, 0.0])["status"] == "pass"
+    assert check_claim(claim(kind="below", value=0.1), [0.5, 0.5])["status"] == "fail"
+    # approx: mean within tol; NaN values (no successful episode) fail the claim
+    assert check_claim(claim(kind="approx", value=13, tol=5), [12.0, 16.0])["status"] == "pass"
+    assert check_claim(claim(kind="approx", value=13, tol=5), [30.0, 20.0])["status"] == "fail"
+    res = check_claim(claim(kind="approx", value=13, tol=5), [float("nan")])
+    assert res["status"] == "fail" and "no finite value" in res["reason"]
+
+
+def test_final_value_mean_sem_and_iteration_pick():
+    rows = [{"eval_x": ""}, {"eval_x": "1"}, {"eval_x": ""}, {"eval_x": "3"}, {"eval_x": "5"}]
+    assert final_value(rows, "eval_x", 2) == 4.0
+    assert final_value(rows, "eval_x", 10) == 3.0
+    assert final_value(rows, "eval_y", 1) is None
+    m, s = mean_sem([1.0, 2.0, 3.0])
+    assert m == 2.0 and s == pytest.approx(1.0 / np.sqrt(3))
+    assert np.isnan(mean_sem([1.0])[1])
+    assert pick_iterations(list(range(11)), 5) == [0, 2, 5, 8, 10]
+    assert pick_iterations([0, 1], 5) == [0, 1]
+
+
+# --------------------------------------------------------------------------- end to end
+
+
+def test_reproduce_end_to_end_report_and_rerun(tmp_path, sprl):
+    spec = write_spec(tmp_path, tiny_spec())
+    exp = tmp_path / "exp"
+    res = sprl("reproduce", str(spec), "--out", str(exp), "--jobs", "2")
+    # every run completes; the impossible claim fails -> exit 5
+    assert res.returncode == 5, res.stderr[-3000:]
+    assert "breaks (mu1)" in res.stderr
+    for rid in ("default/seed0", "default/seed1", "random/seed0", "random/seed1"):
+        run = exp / "runs" / "mu1" / rid
+        assert (run / "COMPLETE").exists() and (run / "log.txt").exists()
+    assert "tiny (profile paper) target mu1" in res.stdout and "Welch" in res.stdout
+    for png in ("curves_mu1.png",):
+        assert (exp / "plots" / png).stat().st_size > 1000
+
+    rep = sprl("report", str(exp), "--json")
+    assert rep.returncode == 5
+    data = json.loads(rep.stdout)
+    rows = {r["curriculum"]: r for r in data["rows"]}
+    assert set(rows) == {"default", "random"} and rows["random"]["eval_discounted_return_n"] == 2
+    # the table's numbers are the mean of the runs' final evaluations
+    finals = []
+    for s in (0, 1):
+        lines = (exp / "runs" / "mu1" / "random" / f"seed{s}" / "metrics.csv").read_text()
+        header, last = lines.strip().splitlines()[0].split(","), lines.strip().splitlines()[-1]
+        finals.append(float(last.split(",")[header.index("eval_discounted_return")]))
+    assert rows["random"]["eval_discounted_return_mean"] == pytest.approx(np.mean(finals))
+    status = {c["id"]: c["status"] for c in data["claims"]}
+    assert status["holds"] == "pass" and status["breaks"] == "fail"
+    assert status["welch"] in ("pass", "fail")  # a real test on 2 seeds per side
+    welch = next(c for c in data["claims"] if c["id"] == "welch")
+    assert welch["p_value"] is not None and welch["alpha"] == 0.05
+
+    md = sprl("report", str(exp), "--format", "md", "--no-plots")
+    assert "| curriculum | eval_discounted_return | seeds |" in md.stdout
+    assert "| breaks: returns are above 1e9 | FAIL |" in md.stdout
+    csv_out = sprl("report", str(exp), "--format", "csv", "--no-plots")
+    header = csv_out.stdout.splitlines()[0].split(",")
+    assert header[:4] == ["target", "curriculum", "seeds", "complete"]
+    assert len(csv_out.stdout.strip().splitlines()) == 3
+
+    # a second run finishes nothing new, and a dry run says every run is complete
+    mtimes = {p: p.stat().st_mtime_ns for p in exp.glob("runs/*/*/*/metrics.csv")}
+    again = sprl("reproduce", str(spec), "--out", str(exp), "--dry-run", "--json")
+    assert again.returncode == 0
+    assert {r["state"] for r in json.loads(again.stdout)["runs"]} == {"complete"}
+    again = sprl("reproduce", str(spec), "--out", str(exp), "--no-plots")
+    assert again.returncode == 5 and "4 already complete, 0 to run" in again.stderr
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+
+
+@pytest.mark.slow
+def test_kill_and_rerun_finishes_only_what_was_missing(tmp_path):
+    spec = write_spec(tmp_path, tiny_spec(curricula=("default",), seeds=3, claims=[], iterations=2))
+    exp = tmp_path / "exp"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [
+        sys.executable,
+        "-m",
+        "sprlcli",
+        "reproduce",
+        str(spec),
+        "--out",
+        str(exp),
+        "--jobs",
+        "1",
+        "--no-plots",
+    ]
+    proc = subprocess.Popen(
+        cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    deadline = time.time() + 240
+    try:
+        while not list(exp.glob("runs/*/*/*/COMPLETE")):
+            assert proc.poll() is None and time.time() < deadline, "no run completed"
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    done = [p.parent for p in exp.glob("runs/*/*/*/COMPLETE")]
+    assert 1 <= len(done) < 3
+    mtimes = {d: (d / "metrics.csv").stat().st_mtime_ns for d in done}
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert f"3 runs, {len(done)} already complete, {3 - len(done)} to run" in res.stderr
+    assert len(list(exp.glob("runs/*/*/*/COMPLETE"))) == 3
+    assert {d: (d / "metrics.csv").stat().st_mtime_ns for d in done} == mtimes
+    # the completed runs' logs show a single start: they were not run again
+    for d in done:
+        assert (d / "log.txt").read_text().count(" start ") == 1
+
+
+def test_missing_plugin_is_named_and_skip_missing_runs_the_rest(tmp_path, sprl):
+    data = tiny_spec(curricula=("default", "not_a_curriculum"), seeds=1, claims=[])
+    spec = write_spec(tmp_path, data)
+    exp = tmp_path / "exp"
+    res = sprl("reproduce", str(spec), "--out", str(exp))
+    assert res.returncode == 4
+    assert "not_a_curriculum" in res.stderr and "mu1/not_a_curriculum/seed0" in res.stderr
+    assert "--skip-missing" in res.stderr and not exp.exists()
+    res = sprl("reproduce", str(spec), "--out", str(exp), "--skip-missing", "--no-plots")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "skipping mu1/not_a_curriculum/seed0" in res.stderr
+    assert (exp / "runs" / "mu1" / "default" / "seed0" / "COMPLETE").exists()
+    assert not (exp / "runs" / "mu1" / "not_a_curriculum").exists()
+
+
+def test_changed_spec_does_not_mix_into_existing_runs(tmp_path, sprl):
+    spec = write_spec(tmp_path, tiny_spec(curricula=("default",), seeds=1, claims=[]))
+    exp = tmp_path / "exp"
+    assert sprl("reproduce", str(spec), "--out", str(exp), "--no-plots").returncode == 0
+    spec = write_spec(
+        tmp_path, tiny_spec(curricula=("default",), seeds=1, claims=[], eval_episodes=5)
+    )
+    res = sprl("reproduce", str(spec), "--out", str(exp), "--dry-run")
+    assert res.returncode == 3
+    assert "different configuration (train.eval_episodes: 4 on disk, 5 in the spec)" in res.stderr
+
+
+def test_failed_run_reports_its_log_and_others_finish(tmp_path):
+    from sprlcli.config import RunConfig, resolve
+    from sprlcli.launch import Task, launch_local
+
+    good = resolve(
+        RunConfig.model_validate(
+            {
+                "env": {"name": "point_mass"},
+                "train": TRAIN,
+                "agent": {"params": {"n_epochs": 1, "batch_size": 128}},
+            }
+        ),
+        "test",
+    ).model_dump(mode="json")
+    bad = json.loads(json.dumps(good))
+    bad["agent"]["params"]["n_epochs"] = "many"  # SB3 fails when it trains
+    tasks = [
+        Task("bad", str(tmp_path / "bad"), bad, 512),
+        Task("good", str(tmp_path / "good"), good, 512),
+    ]
+    results = launch_local(tasks, jobs=2)
+    assert results["good"].status == "complete"
+    assert results["bad"].status == "failed" and results["bad"].log.endswith("bad/log.txt")
+    assert "Traceback" in Path(results["bad"].log).read_text()
+    assert (tmp_path / "good" / "COMPLETE").exists()
+
+
+@pytest.mark.slow
+def test_ray_launcher_on_a_local_instance(tmp_path, sprl):
+    pytest.importorskip("ray")
+    spec = write_spec(tmp_path, tiny_spec(curricula=("default",), seeds=2, claims=[]))
+    exp = tmp_path / "exp"
+    res = sprl(
+        "reproduce",
+        str(spec),
+        "--out",
+        str(exp),
+        "--launcher",
+        "ray",
+        "--jobs",
+        "2",
+        "--json",
+        "--no-plots",
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads(res.stdout)
+    assert sorted(r["status"] for r in data["results"]) == ["complete", "complete"]
+    assert len(list(exp.glob("runs/mu1/default/seed*/COMPLETE"))) == 2
+    assert data["report"]["rows"][0]["eval_discounted_return_n"] == 2

@@ -1,0 +1,252 @@
+"""Reproduction specs: schema errors, every bundled spec resolves, expansion and filters."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+
+from sprlcli import registry
+from sprlcli.config import resolve
+from sprlcli.errors import ConfigError
+from sprlcli.specs import (
+    Spec,
+    bundled_specs,
+    expand,
+    find_spec,
+    load_spec,
+    parse_only,
+    parse_seeds,
+)
+
+BUNDLED = ("point_mass", "maze", "pick_and_place", "stump_tracks")
+
+
+def tiny_spec(**over) -> dict:
+    spec = {
+        "name": "tiny",
+        "env": {"name": "point_mass"},
+        "targets": ["mu1", {"name": "mu2"}],
+        "agent": {"name": "ppo", "params": {"n_epochs": 1}},
+        "curricula": {"default": None, "random": {}},
+        "seeds": 3,
+        "train": {"iterations": 2, "steps_per_iteration": 512, "n_offset": 0, "eval_episodes": 5},
+        "evaluation": {"metric": "eval_discounted_return", "final_last": 1},
+        "profiles": {"paper": None, "smoke": {"iterations": 1, "seeds": [7], "targets": ["mu2"]}},
+        "claims": [
+            {
+                "id": "c1",
+                "text": "random beats default",
+                "kind": "greater",
+                "a": "random",
+                "b": "default",
+            }
+        ],
+    }
+    spec.update(over)
+    return spec
+
+
+def write(tmp_path: Path, data: dict) -> Path:
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def test_unknown_key_names_file_yaml_path_and_allowed_keys(tmp_path):
+    data = tiny_spec()
+    data["claims"][0]["kindd"] = "greater"
+    path = write(tmp_path, data)
+    with pytest.raises(ConfigError) as exc:
+        load_spec(path)
+    msg = exc.value.message
+    assert str(path) in msg
+    assert "claims[0].kindd" in msg
+    assert "did you mean 'kind'" in msg and "Allowed: id, text, kind, a, b" in msg
+    assert exc.value.exit_code == 3
+
+
+def test_bad_literal_lists_allowed_values(tmp_path):
+    data = tiny_spec()
+    data["claims"][0]["kind"] = "bigger"
+    with pytest.raises(ConfigError) as exc:
+        load_spec(write(tmp_path, data))
+    msg = exc.value.message
+    assert "claims[0].kind" in msg
+    for allowed in ("greater", "not_greater", "above", "below", "approx"):
+        assert f"'{allowed}'" in msg
+
+
+def test_missing_and_nested_errors_have_paths(tmp_path):
+    data = tiny_spec()
+    del data["train"]["iterations"]
+    data["profiles"]["smoke"]["iterationz"] = 3
+    with pytest.raises(ConfigError) as exc:
+        load_spec(write(tmp_path, data))
+    msg = exc.value.message
+    assert "train.iterations: required key missing" in msg
+    assert "profiles.smoke.iterationz: unknown key; did you mean 'iterations'?" in msg
+
+
+def test_claim_kind_needs_its_fields(tmp_path):
+    data = tiny_spec(
+        claims=[{"id": "x", "text": "t", "kind": "approx", "a": "random", "value": 1.0}]
+    )
+    with pytest.raises(ConfigError, match=r"claims\[0\]: a 'approx' claim needs tol"):
+        load_spec(write(tmp_path, data))
+    data = tiny_spec(
+        claims=[
+            {
+                "id": "x",
+                "text": "t",
+                "kind": "greater",
+                "a": "random",
+                "b": "default",
+                "test": "mean",
+            }
+        ]
+    )
+    with pytest.raises(ConfigError, match="test 'mean' does not apply.*allowed: welch"):
+        load_spec(write(tmp_path, data))
+
+
+def test_cross_references_are_checked(tmp_path):
+    data = tiny_spec()
+    data["profiles"]["smoke"]["curricula"] = ["wb_sprl"]
+    with pytest.raises(ConfigError) as exc:
+        load_spec(write(tmp_path, data))
+    assert "profiles.smoke.curricula[0]: unknown curriculum 'wb_sprl'" in exc.value.message
+    assert "Allowed: default, random" in exc.value.message
+    data = tiny_spec()
+    data["claims"][0]["targets"] = ["mu3"]
+    with pytest.raises(ConfigError, match=r"claims\[0\].targets\[0\].*Allowed: mu1, mu2"):
+        load_spec(write(tmp_path, data))
+    data = tiny_spec(profiles={"smoke": {}})
+    with pytest.raises(ConfigError, match="the 'paper' profile is required"):
+        load_spec(write(tmp_path, data))
+
+
+def test_find_spec_by_name_path_and_env_var(tmp_path, monkeypatch):
+    assert find_spec("point_mass").name == "point_mass.yaml"
+    with pytest.raises(ConfigError, match="Did you mean 'point_mass'"):
+        find_spec("point_mas")
+    d = tmp_path / "extra"
+    d.mkdir()
+    (d / "mine.yaml").write_text(yaml.safe_dump(tiny_spec()))
+    monkeypatch.setenv("SPRL_REPRODUCTIONS", str(d))
+    assert find_spec("mine") == d / "mine.yaml"
+    assert load_spec(find_spec("mine")).name == "tiny"
+
+
+def test_schema_error_through_cli_exits_3(tmp_path, sprl):
+    data = tiny_spec()
+    data["seeds"] = "ten"
+    path = write(tmp_path, data)
+    res = sprl("reproduce", str(path), "--dry-run")
+    assert res.returncode == 3, res.stderr
+    assert str(path) in res.stderr and "seeds" in res.stderr
+
+
+# --------------------------------------------------------------------------- expansion
+
+
+def test_expansion_ids_order_and_profile_overrides(tmp_path):
+    spec = load_spec(write(tmp_path, tiny_spec()))
+    runs = expand(spec, "paper")
+    assert [r.run_id for r in runs] == [
+        f"{t}/{c}/seed{s}" for t in ("mu1", "mu2") for c in ("default", "random") for s in range(3)
+    ]
+    assert runs[0].config.train.iterations == 2 and runs[0].config.agent.params == {"n_epochs": 1}
+    smoke = expand(spec, "smoke")
+    assert [r.run_id for r in smoke] == ["mu2/default/seed7", "mu2/random/seed7"]
+    assert smoke[0].config.train.iterations == 1 and smoke[0].config.train.seed == 7
+    assert smoke[0].config.env.target == "mu2"
+    # deterministic: the same expansion twice
+    assert [r.config for r in expand(spec, "paper")] == [r.config for r in runs]
+
+
+def test_seed_and_only_filters(tmp_path):
+    spec = load_spec(write(tmp_path, tiny_spec()))
+    assert parse_seeds("0-2") == [0, 1, 2]
+    assert parse_seeds("0,3,5-6") == [0, 3, 5, 6]
+    for bad in ("a", "3-1", ","):
+        with pytest.raises(ConfigError):
+            parse_seeds(bad)
+    runs = expand(spec, "paper", seeds=[4, 5], only=parse_only("random", spec, "paper"))
+    assert [r.run_id for r in runs] == [
+        "mu1/random/seed4",
+        "mu1/random/seed5",
+        "mu2/random/seed4",
+        "mu2/random/seed5",
+    ]
+    with pytest.raises(ConfigError, match="no curriculum 'wb'.*Allowed: default, random"):
+        parse_only("wb", spec, "paper")
+    with pytest.raises(ConfigError, match="no profile 'fast'. Allowed: paper, smoke"):
+        expand(spec, "fast")
+
+
+def test_target_with_env_params_becomes_env_config(tmp_path):
+    spec = load_spec(find_spec("stump_tracks"))
+    runs = expand(spec, "smoke")
+    assert runs[0].run_id == "mostly_trivial/random/seed0"
+    assert runs[0].config.env.params["variant"] == "mostly_trivial"
+    assert runs[0].config.env.target == "uniform"
+    assert runs[0].config.agent.params["learning_starts"] == 500
+
+
+# --------------------------------------------------------------------------- bundled specs
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_bundled_spec_resolves_every_run_of_every_profile(name):
+    spec = load_spec(bundled_specs()[name])
+    assert set(spec.profiles) >= {"paper", "quick", "smoke"}
+    assert spec.validated_with.get("sprl")
+    assert len(spec.claims) >= 3
+    seen: dict[str, object] = {}
+    for profile in spec.profiles:
+        runs = expand(spec, profile)
+        assert len({r.run_id for r in runs}) == len(runs)
+        for r in runs:
+            # resolution does not depend on the seed or the budget: check each combination once
+            key = json.dumps(
+                [
+                    r.config.env.model_dump(),
+                    r.config.agent.model_dump(),
+                    r.config.curriculum.model_dump(),
+                ],
+                sort_keys=True,
+                default=str,
+            )
+            if key not in seen:
+                seen[key] = resolve(r.config, f"{name} {profile} {r.run_id}")
+    # every curriculum's parameters are pinned: resolution adds no key the spec lacks
+    for cname, params in spec.curricula.items():
+        cls = registry.load("curricula", cname)
+        assert set(params) == set(cls.Params.model_fields), (name, cname)
+
+
+def test_point_mass_spec_pins_the_paper_table():
+    spec = load_spec(bundled_specs()["point_mass"])
+    assert spec.train.iterations == 200 and spec.train.steps_per_iteration == 4096
+    assert spec.train.n_offset == 5 and len(spec.seeds) == 10
+    assert [t.name for t in spec.targets] == ["mu1", "mu2"]
+    c = spec.curricula
+    assert (c["wb_sprl"]["delta"], c["wb_sprl"]["epsilon"], c["wb_sprl"]["delta_h"]) == (4, 0.25, 6)
+    assert c["g_sprl"]["std_lower_bound"] == [0.2, 0.1875] and c["g_sprl"]["kl_threshold"] == 8000
+    assert c["np_sprl"]["entropy_lower_bound"] == 4 and c["np_sprl"]["kl_threshold"] == 1000
+    assert (c["goal_gan"]["n_rollout"], c["vds"]["n_ep"]) == (200, 3)
+    assert spec.agent.params["n_epochs"] == 4 and spec.agent.params["gae_lambda"] == 0.99
+    quick = expand(spec, "quick")
+    assert len(quick) == 24 and {r.curriculum for r in quick} == {
+        "default",
+        "g_sprl",
+        "np_sprl",
+        "wb_sprl",
+    }
+    assert isinstance(Spec.model_validate(spec.model_dump()), Spec)
