@@ -23,7 +23,9 @@ in float64, the Sinkhorn one in float32 on centred data (what GeomLoss and KeOps
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -161,7 +163,10 @@ def _sinkhorn(
     debias: bool,
 ) -> tuple[np.ndarray, float]:
     import torch
-    from geomloss import SamplesLoss
+
+    # KeOps prints notices to stdout at import; stdout is reserved for data and --json.
+    with contextlib.redirect_stdout(sys.stderr):
+        from geomloss import SamplesLoss
 
     device = "cuda" if sub.endswith("@cuda") else "cpu"
     geom_backend = sub.split("/")[1].split("@")[0]
