@@ -9,6 +9,7 @@ import torch
 from pydantic import ValidationError
 from sprl_curricula.g_sprl import (
     GSPRL,
+    AtomBalls,
     GSPRLParams,
     SampledKL,
     UpdateProblem,
@@ -19,7 +20,14 @@ from sprl_curricula.g_sprl import (
 )
 
 from sprlcli.api import CurriculumContext, EpisodeBatch
-from sprlcli.contexts import Atoms, ContextSpace, Gaussian, GaussianMixture, Uniform
+from sprlcli.contexts import (
+    Atoms,
+    ContextSpace,
+    Gaussian,
+    GaussianMixture,
+    Uniform,
+    sample_gaussian_in_box,
+)
 
 SPACE = ContextSpace(low=np.array([-4.0, 0.5]), high=np.array([4.0, 8.0]), names=("pos", "width"))
 MODES = np.array([[-3.0, 0.5], [3.0, 0.5]])
@@ -168,19 +176,85 @@ def test_rejected_result_keeps_the_old_distribution():
     assert np.array_equal(x, x_old)
 
 
+def test_performance_estimate_is_that_of_the_box_truncated_candidate():
+    """Episodes come from the truncated p_old and the candidate is played truncated: the
+    self-normalised estimate matches E_{p_x, truncated}[J]; the plain ratio mean would be off by
+    Z_x / Z_old (here the candidate has much more mass outside the box)."""
+    from sprl_curricula.g_sprl import kl_to_target_fn
+
+    rng = np.random.default_rng(0)
+    c = sample_gaussian_in_box(INIT.mean, INIT.chol, 4000, rng, SPACE.low, SPACE.high)
+    target = Gaussian([2.5, 1.0], np.diag([0.1, 0.1]))
+    fn = kl_to_target_fn(target, None)
+    mean_x, chol_x = np.array([3.0, 2.0]), np.diag([1.5, 1.5])  # Z_x / Z_old ~ 0.7
+    x = pack(mean_x, chol_x)
+    flat = UpdateProblem(c, np.full(len(c), 5.0), INIT.mean, INIT.chol, fn, False)
+    assert flat.value("perf", x) == pytest.approx(5.0, rel=1e-12)
+    j = c[:, 1]  # J = gate width
+    problem = UpdateProblem(c, j, INIT.mean, INIT.chol, fn, False)
+    truth = sample_gaussian_in_box(mean_x, chol_x, 200_000, rng, SPACE.low, SPACE.high)[:, 1]
+    assert problem.value("perf", x) == pytest.approx(truth.mean(), rel=0.05)
+
+
+def test_optimiser_success_at_an_infeasible_point_is_rejected(monkeypatch):
+    """trust-constr can stop on xtol ("success") outside the trust region: not accepted."""
+    import sprl_curricula.g_sprl as g
+    from scipy.optimize import OptimizeResult
+
+    c = SPACE.uniform(40, np.random.default_rng(0))
+    v = np.full(40, 8.0)
+    target = Gaussian([2.5, 1.0], np.diag([0.1, 0.1]))
+    problem = UpdateProblem(c, v, INIT.mean, INIT.chol, g.kl_to_target_fn(target, None), False)
+    x_old = pack(INIT.mean, INIT.chol)
+    x_far = pack(target.mean, target.chol)  # KL(p_old || p_x) >> epsilon
+    fake = OptimizeResult(
+        x=x_far, success=True, fun=problem.objective(x_far), nit=3, message="xtol reached"
+    )
+    monkeypatch.setattr(g, "minimize", lambda *a, **k: fake)
+    x, log = solve_update(problem, x_old, 0.25, 4.0, None, 1e-4, 1e-6, maxiter=20)
+    assert not log["accepted"] and "kl_trust_region" in log["reason"]
+    assert np.array_equal(x, x_old)
+
+
 # --------------------------------------------------------------------------- bimodal target
 
 
-@pytest.mark.parametrize("target", [MU1, MU2], ids=["mu1", "mu2"])
-def test_bimodal_target_ends_on_one_mode_or_broad(target):
-    """Paper, sec. 5: G-SPRL cannot represent both modes; it commits to one (or stays broad)."""
-    cur = make(target, kl_samples=500, **POINT_MASS)
+def test_bimodal_mu1_ends_on_one_mode():
+    """Paper, sec. 5.2 / Fig. 4: under mu1 G-SPRL cannot cover both modes and commits to one."""
+    cur = make(MU1, kl_samples=500, **POINT_MASS)
     run(cur, learning_agent, 22)
     std = np.sqrt(np.diag(cur.chol @ cur.chol.T))
-    on_one_mode = abs(abs(cur.mean[0]) - 3.0) < 0.5 and std[0] < 1.0
-    broad = std[0] > 2.5
-    assert on_one_mode or broad
-    assert not (abs(cur.mean[0]) < 1.0 and std[0] < 1.0)  # never a narrow Gaussian in between
+    assert abs(abs(cur.mean[0]) - 3.0) < 0.5 and std[0] < 1.0
+    assert cur.mean[1] < 2.0  # and moved down to the narrow gates
+
+
+def test_bimodal_mu2_increases_the_variance():
+    """Paper, sec. 5.2 / Fig. 5: under mu2 (log mu = -1000 almost everywhere) the constant
+    log-likelihood away from the atoms makes G-SPRL grow its variance instead of moving to a
+    mode, while mu1 (same samples, quadratic log-likelihood) narrows it."""
+    cur = make(MU2, kl_samples=500, **POINT_MASS)
+    log = run(cur, learning_agent, 12)
+    std = np.sqrt(np.diag(cur.chol @ cur.chol.T))
+    assert np.all(std > 2.0 * np.sqrt(np.diag(INIT.cov)))
+    assert log[-1][2]["phase"] == "interpolate"
+    # KL(p || mu2) ~ 1000 - H(p): finite, and it fell while the entropy grew
+    assert 900 < log[-1][2]["kl_to_target"] < log[0][2]["kl_to_target"]
+
+
+def test_atoms_target_becomes_balls_with_a_floor_elsewhere():
+    """mu2 for G-SPRL: w_k / vol_r inside the ball of radius r around atom k, exp(-1000) else."""
+    cur = make(MU2, atom_radius=0.02)
+    mu = cur.target
+    assert isinstance(mu, AtomBalls)
+    lp = mu.log_prob(np.array([[-3.0, 0.5], [3.01, 0.5], [0.0, 4.0], [-3.0, 0.53]]))
+    inside = np.log(0.5 / (np.pi * 0.02**2))
+    np.testing.assert_allclose(lp, [inside, inside, -1000.0, -1000.0])
+    c = mu.sample(2000, np.random.default_rng(0))
+    d = np.min(np.linalg.norm(c[:, None] - MODES[None], axis=-1), axis=1)
+    assert np.all(d <= 0.02) and np.mean(d) > 0.01  # jittered inside the balls, not on the atoms
+    assert abs(np.mean(c[:, 0] < 0) - 0.5) < 0.05
+    assert np.all(mu.log_prob(c) == inside)
+    assert not MU2.has_density  # the Atoms target itself is unchanged (NP-SPRL's cells)
 
 
 # --------------------------------------------------------------------------- plumbing

@@ -7,10 +7,11 @@ parameters x = [mean, log of the Cholesky diagonal, Cholesky off-diagonal]:
   min_x KL(p_x || mu)  s.t.  KL(p_old || p_x) <= epsilon,  J(x) >= delta;
 * before that, max_x J(x)  s.t.  KL(p_old || p_x) <= epsilon,
 
-where J(x) = mean_i p_x(c_i) / p_old(c_i) * v_i is the importance-weighted performance over the
-update's episodes (v_i from the performance estimator). scipy's trust-constr solves it with torch
-gradients. While KL(p || mu) > kl_threshold the Cholesky diagonal is bounded below by
-std_lower_bound, which keeps the distribution from collapsing onto a very narrow mu too early.
+where J(x) = sum_i w_i v_i / sum_i w_i, w_i = p_x(c_i) / p_old(c_i), is the self-normalised
+importance-weighted performance over the update's episodes (v_i from the performance
+estimator). scipy's trust-constr solves it with torch gradients. While KL(p || mu) >
+kl_threshold the Cholesky diagonal is bounded below by std_lower_bound, which keeps the
+distribution from collapsing onto a very narrow mu too early.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 import torch
 from pydantic import Field
 from scipy.optimize import BFGS, Bounds, NonlinearConstraint, minimize
+from scipy.special import gammaln
 from threadpoolctl import threadpool_limits
 
 from sprlcli.api import (
@@ -57,7 +59,16 @@ class GSPRLParams(PluginParams):
         1000, ge=10, description="samples from p_old and from mu for a non-Gaussian KL(p || mu)"
     )
     atom_std: float = Field(
-        0.01, gt=0, description="std of the narrow Gaussians standing in for a density-free mu"
+        0.01,
+        gt=0,
+        description="std of the narrow Gaussians standing in for a density-free mu that is not "
+        "an Atoms target (e.g. Empirical)",
+    )
+    atom_radius: float = Field(
+        0.01,
+        gt=0,
+        description="radius r of the balls that carry an Atoms target's mass (mu2): log mu = "
+        "log(w_k / vol_r) inside ball k, its floor_log (-1000) elsewhere",
     )
     gtol: float = Field(1e-4, gt=0, description="trust-constr gradient tolerance")
     xtol: float = Field(1e-6, gt=0, description="trust-constr step tolerance")
@@ -102,15 +113,61 @@ def gaussian_kl(
     return 0.5 * ((m**2).sum() + (z**2).sum() - m0.numel() + logdet)
 
 
-def density_target(target: Distribution, atom_std: float, n: int, rng: np.random.Generator):
-    """mu itself where it has a density; otherwise narrow Gaussians of std ``atom_std`` on its
-    atoms (Atoms) or on ``n`` of its samples (any other density-free target)."""
+def ball_log_volume(d: int, radius: float) -> float:
+    """log vol of a d-dimensional Euclidean ball of radius r: pi^(d/2) r^d / Gamma(d/2 + 1)."""
+    return 0.5 * d * float(np.log(np.pi)) + d * float(np.log(radius)) - float(gammaln(0.5 * d + 1))
+
+
+class AtomBalls(Distribution):
+    """An Atoms target (mu2) as a piecewise-constant density G-SPRL's KL can use.
+
+    Atom k's weight w_k is spread uniformly over the ball of radius r around it, so
+    log mu(c) = log(sum_k w_k 1[|c - c_k| <= r] / vol_r) there, and log mu(c) = floor_log (the
+    paper's exp(-1000)) everywhere else. Far from the atoms the log-density is then *constant*,
+    unlike mu1's quadratic decay: a Gaussian p far from the atoms lowers KL(p || mu) by growing
+    its entropy, which is the variance increase the paper reports for mu2 (Fig. 5). Samples are
+    the atoms plus a uniform jitter inside their ball, so log mu is finite at mu's samples.
+    """
+
+    def __init__(self, atoms: Atoms, radius: float) -> None:
+        self.points = atoms.points
+        self.weights = atoms.weights
+        self.floor_log = float(atoms.floor_log)
+        self.radius = float(radius)
+        self.dim = atoms.dim
+        self.log_volume = ball_log_volume(self.dim, self.radius)
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        k = rng.choice(len(self.points), size=n, p=self.weights)
+        u = rng.standard_normal((n, self.dim))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        r = self.radius * rng.uniform(size=(n, 1)) ** (1.0 / self.dim)
+        return self.points[k] + r * u
+
+    def log_prob(self, c: np.ndarray) -> np.ndarray:
+        c = np.atleast_2d(c)
+        d2 = ((c[:, None, :] - self.points[None]) ** 2).sum(-1)
+        mass = (d2 <= self.radius**2) @ self.weights
+        with np.errstate(divide="ignore"):
+            inside = np.log(mass) - self.log_volume
+        return np.where(mass > 0, inside, self.floor_log)
+
+
+def density_target(
+    target: Distribution,
+    atom_std: float,
+    atom_radius: float,
+    n: int,
+    rng: np.random.Generator,
+) -> Distribution:
+    """mu itself where it has a density; an Atoms target as :class:`AtomBalls` of radius
+    ``atom_radius``; any other density-free target (e.g. Empirical) as narrow Gaussians of std
+    ``atom_std`` on ``n`` of its samples."""
     if target.has_density:
         return target
     if isinstance(target, Atoms):
-        points, weights = target.points, target.weights
-    else:
-        points, weights = target.sample(n, rng), np.full(n, 1.0 / n)
+        return AtomBalls(target, atom_radius)
+    points, weights = target.sample(n, rng), np.full(n, 1.0 / n)
     cov = atom_std**2 * np.eye(target.dim)
     return GaussianMixture(weights, [Gaussian(p, cov) for p in points])
 
@@ -208,7 +265,9 @@ class UpdateProblem:
         mean, chol = unpack(xt, self.d)
         lp = gaussian_log_prob(self.c, mean, chol)
         outs = {
-            "perf": (torch.exp(lp - self.lp_old) * self.v).mean(),
+            # Self-normalised: the episodes come from the box-truncated p_old and the candidate
+            # is played truncated too, so the plain ratio p_x / p_old is off by Z_x / Z_old.
+            "perf": (torch.softmax(lp - self.lp_old, dim=0) * self.v).sum(),
             "kl_old": gaussian_kl(self.m_old, self.l_old, mean, chol),
         }
         if not self.maximise_j:
@@ -254,8 +313,8 @@ def solve_update(
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Solve one update from x_old; returns the accepted x (x_old if rejected) and a log.
 
-    The result is accepted if trust-constr reports success, or if every constraint (and bound)
-    holds at it and the objective is no worse than at x_old.
+    The result is accepted if every constraint (and bound) holds at it and either trust-constr
+    reports success or the objective is no worse than at x_old.
     """
     constraints = [
         NonlinearConstraint(
@@ -300,9 +359,12 @@ def solve_update(
         np.all(x >= bounds.lb - tol) and np.all(x <= bounds.ub + tol)
     )
     improved = float(res.fun) <= f_old + tol
-    if res.success:
+    # trust-constr's "success" includes its xtol stop, which can end at an infeasible point:
+    # the constraints are checked in every case.
+    feasible = kl_ok and perf_ok and bounds_ok
+    if res.success and feasible:
         accepted, reason = True, "optimiser converged"
-    elif kl_ok and perf_ok and bounds_ok and improved:
+    elif feasible and improved:
         accepted, reason = True, f"constraints hold and objective improved ({res.message})"
     else:
         failed = [
@@ -376,7 +438,11 @@ class GSPRL(Curriculum):
             self.std_lb = lb
         # A density stand-in for mu (built once, from a fixed seed, so it never moves).
         self.target = density_target(
-            ctx.target, params.atom_std, params.kl_samples, np.random.default_rng(SNAPSHOT_SEED)
+            ctx.target,
+            params.atom_std,
+            params.atom_radius,
+            params.kl_samples,
+            np.random.default_rng(SNAPSHOT_SEED),
         )
         self.estimator = build_estimator(params.estimator, ctx)
         self.delta_reached = False
