@@ -261,3 +261,28 @@ def test_snapshot_is_cells_with_probabilities():
 def test_params_reject_unknown_keys():
     with pytest.raises(ValidationError):
         NPSPRLParams(eps=0.1)
+
+
+def test_target_with_zero_density_cells_moves_the_curriculum_and_keeps_the_kl_finite():
+    """The maze's ``feasible`` target has log mu = -inf outside the free region: those cells are
+    floored (never NaN) and the curriculum moves its mass onto the target's support."""
+    left = Uniform([-4.0, 0.5], [0.0, 8.0])  # log_prob = -inf for pos > 0
+    cur = make(left, delta=4.0)
+    assert np.all(np.isfinite(cur.log_mu))
+    right = cur.centers[:, 0] > 0
+    assert np.all(cur.log_mu[right] <= -1000.0)
+    infos = run(cur, lambda c: np.full(len(c), 8.0), 8, np.random.default_rng(0))
+    for _, _, info in infos:
+        assert np.isfinite(info["kl_to_target"]) and np.isfinite(info["kl_old_new"])
+        assert info["accepted"] and info["kl_old_new"] <= 0.25 * (1 + 1e-4) + 1e-8
+    assert infos[-1][2]["kl_to_target"] < infos[0][2]["kl_to_target_before"]
+    assert cur.probs[~right].sum() > 0.9
+
+
+def test_kl_and_entropy_treat_empty_cells_as_zero():
+    with np.errstate(divide="ignore"):
+        log_p = np.log(np.array([0.5, 0.5, 0.0]))
+    log_q = np.array([np.log(0.25), np.log(0.25), -np.inf])
+    with np.errstate(invalid="raise"):
+        assert kl(log_p, log_q) == pytest.approx(np.log(2.0))
+        assert entropy(log_p) == pytest.approx(np.log(2.0))

@@ -66,13 +66,34 @@ def normalise_log(lp: np.ndarray) -> np.ndarray:
 
 
 def kl(log_p: np.ndarray, log_q: np.ndarray) -> float:
-    """KL(p || q) of two log-probability vectors."""
+    """KL(p || q) of two log-probability vectors; cells with p = 0 contribute 0 (0 log 0 = 0),
+    also where log q = -inf, which would otherwise give 0 * inf = NaN."""
     p = np.exp(log_p)
-    return float(np.sum(p * (log_p - log_q)))
+    pos = p > 0
+    return float(np.sum(p[pos] * (log_p[pos] - log_q[pos])))
 
 
 def entropy(log_p: np.ndarray) -> float:
-    return float(-np.sum(np.exp(log_p) * log_p))
+    p = np.exp(log_p)
+    pos = p > 0
+    return float(-np.sum(p[pos] * log_p[pos]))
+
+
+def floor_target_log_masses(log_mu: np.ndarray, floor: float = LOG_FLOOR) -> np.ndarray:
+    """mu's log cell masses with the zero-mass cells (log mu = -inf) lifted to a floor.
+
+    A target with zero-density cells (the maze's ``feasible`` goals) otherwise makes every
+    KL(p || mu) infinite and p of eq. (4) exactly 0 there, so the dual has no finite optimum and
+    the curriculum never moves. The floor is ``floor`` (the paper's exp(-1000)) or, if lower,
+    mu's smallest positive mass, so an impossible cell is never likelier than a possible one;
+    finite masses (mu1's tiny Gaussian tails) are kept as they are.
+    """
+    log_mu = np.asarray(log_mu, dtype=float)
+    finite = np.isfinite(log_mu)
+    if not finite.any():
+        raise ValueError("the target has no mass in any cell of the grid")
+    lowest = min(floor, float(np.min(log_mu[finite])))
+    return normalise_log(np.where(finite, log_mu, lowest))
 
 
 def interpolation(
@@ -254,9 +275,12 @@ class NPSPRL(Curriculum):
         super().__init__(params, ctx)
         self.params: NPSPRLParams = params
         self.centers, self.half_widths, self.cell_volume = grid_cells(ctx.space, params.grid)
-        # mu as is: Atoms targets floor their empty cells at exp(-1000) themselves, while a
-        # density (mu1's narrow Gaussians) keeps its true, much smaller, far-away masses.
-        self.log_mu = normalise_log(ctx.target.cell_log_masses(self.centers, self.cell_volume))
+        # mu as is where it has mass: Atoms targets floor their empty cells at exp(-1000)
+        # themselves, while a density (mu1's narrow Gaussians) keeps its true, much smaller,
+        # far-away masses. Only zero-mass cells are floored (see floor_target_log_masses).
+        with np.errstate(divide="ignore"):
+            lm = ctx.target.cell_log_masses(self.centers, self.cell_volume)
+        self.log_mu = floor_target_log_masses(lm)
         self.log_p = self._initial_log_masses(ctx.initial("particles"))
         self.estimator = build_estimator(params.estimator, ctx)
         self.delta_reached = False
