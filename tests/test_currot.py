@@ -17,7 +17,7 @@ from sprl_curricula.currot import (
 )
 
 from sprlcli.api import CurriculumContext, EpisodeBatch
-from sprlcli.contexts import Atoms, ContextSpace, Gaussian, GaussianMixture, Uniform
+from sprlcli.contexts import Atoms, ContextSpace, Empirical, Gaussian, GaussianMixture, Uniform
 
 SPACE = ContextSpace(low=[-4.0, 0.5], high=[4.0, 8.0], names=("gate_position", "gate_width"))
 MODES = np.array([[-3.0, 0.5], [3.0, 0.5]])
@@ -195,3 +195,25 @@ def test_state_round_trip_gives_the_same_next_samples_and_update():
     run(other, j_wide_gates, 1)
     np.testing.assert_array_equal(other.particles, cur.particles)
     np.testing.assert_array_equal(other.snapshot().particles, cur.snapshot().particles)
+
+
+def test_small_steps_accumulate_on_a_finite_support():
+    """Pick-and-place: per-update steps shorter than half the support spacing must not be
+    undone by snapping; particles stay continuous and only the sampled contexts are snapped."""
+    support = np.linspace(0.0, 1.0, 21)[:, None]  # spacing 0.05
+    space = ContextSpace(low=[0.0], high=[1.0], names=("t",), support=support)
+    ctx = CurriculumContext(
+        space=space,
+        target=Atoms(np.array([[0.0]])),
+        initial=lambda family: Empirical(support[-4:]),
+        rng=np.random.default_rng(0),
+        gamma=0.95,
+    )
+    cur = CURROT(CURROTParams(n_particles=50, epsilon=1e-4), ctx)
+    start = cur.sample(200).mean()
+    infos = run(cur, j_const, 10, n_episodes=20)
+    assert all(i["target_move"] <= 1e-4 * (1 + 1e-9) for i in infos)  # steps of <= 0.01 each
+    c = cur.sample(200)
+    assert np.all(np.min(np.abs(c - support.T), axis=1) == 0.0)  # played on the support
+    assert c.mean() < start - 0.05
+    assert np.all(np.isin(cur.snapshot().particles, support))

@@ -20,7 +20,7 @@ from sprl_curricula.wb_sprl import (
 
 from sprlcli import ot
 from sprlcli.api import CurriculumContext, EpisodeBatch
-from sprlcli.contexts import Atoms, ContextSpace, Gaussian, GaussianMixture, Uniform
+from sprlcli.contexts import Atoms, ContextSpace, Empirical, Gaussian, GaussianMixture, Uniform
 
 SPACE = ContextSpace(low=[-4.0, 0.5], high=[4.0, 8.0], names=("gate_position", "gate_width"))
 MODES = np.array([[-3.0, 0.5], [3.0, 0.5]])
@@ -260,3 +260,62 @@ def test_monge_maps_come_from_the_ot_toolkit():
     t = ot.monge_map(x, y)
     assert t.shape == x.shape
     assert ot.w2(t, y) < 0.1
+
+
+# ---------------------------------------------------------- flat J, recover, finite supports
+
+MAZE = ContextSpace(low=[-3.0, -3.0], high=[15.0, 15.0], names=("goal_x", "goal_y"))
+
+
+def test_flat_j_before_any_success_keeps_the_particles_where_they_are():
+    """Sparse maze before the first success: J = 0 everywhere gives a uniform p_J; moving
+    towards it would only diffuse the particles over the box (std 1 -> 3 in 6 updates)."""
+    ctx = CurriculumContext(
+        space=MAZE,
+        target=Uniform(MAZE.low, MAZE.high),
+        initial=lambda family: Uniform([-1.0, -1.0], [1.0, 1.0]),
+        rng=np.random.default_rng(0),
+        gamma=0.995,
+    )
+    cur = WBSPRL(small(delta=0.65, delta_h=0.9, epsilon=1.0), ctx)
+    start = cur.particles.copy()
+    infos = run(cur, lambda c: np.zeros(len(c)), 6)
+    assert all(i["phase"] == "wait" and i["J_flat"] and not i["moved"] for i in infos)
+    assert all(i["move"] == 0.0 and i["beta"] == [0.0, 0.0] for i in infos)
+    np.testing.assert_array_equal(cur.particles, start)
+
+
+def test_recover_moves_the_particles_and_logs_them_as_taken():
+    def j_hard(c):  # solved only for very wide gates
+        return 10.0 / (1.0 + np.exp(-(c[:, 1] - 7.0) / 0.3))
+
+    cur = WBSPRL(small(), make_ctx(MU1, 8))
+    cur.delta_reached = True  # as if J(q) >= delta had been reached before, then dropped
+    start = cur.particles.copy()
+    (info,) = run(cur, j_hard, 1)
+    assert info["phase"] == "recover" and info["weight_problem_feasible"] is False
+    assert info["accepted"] and info["moved"] and info["move"] > 0
+    assert not np.array_equal(cur.particles, start)
+    assert info["performance"] > info["performance_old"]
+
+
+def test_small_steps_accumulate_on_a_finite_support():
+    """Pick-and-place: a step shorter than half the support spacing must not be undone by
+    snapping; particles stay continuous and only the sampled contexts are snapped."""
+    support = np.linspace(0.0, 1.0, 21)[:, None]  # spacing 0.05
+    space = ContextSpace(low=[0.0], high=[1.0], names=("t",), support=support)
+    ctx = CurriculumContext(
+        space=space,
+        target=Atoms(np.array([[0.0]])),
+        initial=lambda family: Empirical(support[-4:]),
+        rng=np.random.default_rng(0),
+        gamma=0.95,
+    )
+    cur = WBSPRL(WBSPRLParams(n_particles=50, n_candidates=100, epsilon=1e-4), ctx)
+    start = cur.sample(200).mean()
+    infos = run(cur, j_const, 10, n_episodes=20)
+    assert all(i["move"] <= 1e-4 * (1 + 1e-6) for i in infos)  # steps of <= 0.01 each
+    c = cur.sample(200)
+    assert np.all(np.min(np.abs(c - support.T), axis=1) == 0.0)  # played on the support
+    assert c.mean() < start - 0.05
+    assert np.all(np.isin(cur.snapshot().particles, support))

@@ -177,7 +177,9 @@ class CURROT(ParticleCurriculum):
         sq = np.sum(d * d, axis=1)
         t_max = feasible_extent(c, d, predict, p.delta, n_grid=p.n_line_search)
         t, s = budget_steps(t_max, sq, p.epsilon)
-        new = self.ctx.space.project(c + t[:, None] * d)
+        # Continuous (clipped) particles: snapping to a finite support here would undo every
+        # step shorter than half its spacing; sample() snaps the contexts played instead.
+        new = self.ctx.space.clip(c + t[:, None] * d)
 
         j_new = predict(new)
         active = t_max > 0

@@ -2,8 +2,9 @@
 
 Both represent the context distribution by N equally weighted particles,
 q(c) = 1/N sum_n delta_{c_n}(c) (paper appendix C), sample it by drawing particles uniformly
-with replacement, estimate J(pi, c) with a :mod:`sprlcli.estimators` estimator and differ only
-in how the particles move at an update.
+with replacement (snapped to the context space's finite support, if it has one, while the
+particles themselves stay continuous so that small steps accumulate), estimate J(pi, c) with a
+:mod:`sprlcli.estimators` estimator and differ only in how the particles move at an update.
 """
 
 from __future__ import annotations
@@ -34,16 +35,23 @@ class ParticleCurriculum(Curriculum):
         super().__init__(params, ctx)
         self.estimator = build_estimator(params.estimator, ctx)
         p0 = ctx.initial("particles").sample(params.n_particles, self.rng)
-        self.particles = ctx.space.project(np.asarray(p0, dtype=float))
+        self.particles = ctx.space.clip(np.asarray(p0, dtype=float))
 
     def sample(self, n: int) -> np.ndarray:
-        return sample_particles(self.particles, n, self.rng)
+        # Particles stay continuous between updates (small steps accumulate); the contexts
+        # played are snapped to the finite support, if the space has one.
+        return self.ctx.space.project(sample_particles(self.particles, n, self.rng))
+
+    def played_particles(self) -> np.ndarray:
+        """The particles as the env sees them: snapped to the finite support, if any."""
+        return self.ctx.space.project(self.particles)
 
     def observe(self, batch: EpisodeBatch) -> None:
         self.estimator.observe(batch)
 
     def snapshot(self) -> Snapshot:
-        return Snapshot(particles=self.particles.copy())
+        # The distribution actually played (on a finite support, the snapped particles).
+        return Snapshot(particles=self.played_particles())
 
     def state_dict(self) -> dict[str, Any]:
         state = super().state_dict()

@@ -40,6 +40,10 @@ MOVE_RTOL = 1e-9
 # eta that makes p_J (almost) uniform over the best candidates when E_{p_J}[J] >= delta_H is out
 # of reach: the weight of a candidate one J-range below the best is exp(-ETA_MAX_RANGE).
 ETA_MAX_RANGE = 50.0
+# J's spread (max - min over the candidates and particles), relative to max(1, |delta_H|), at or
+# below which J carries no information (e.g. a sparse reward before the first success): p_J is
+# then uniform over the box, and moving towards it would only diffuse the particles.
+FLAT_J_RTOL = 1e-6
 
 
 # --------------------------------------------------------------------------- pure functions
@@ -244,6 +248,12 @@ def solve_beta(
     )
 
 
+def j_is_flat(j: np.ndarray, delta_h: float, rtol: float = FLAT_J_RTOL) -> bool:
+    """True when the J estimates are all equal up to ``rtol`` * max(1, |delta_H|)."""
+    j = np.asarray(j, dtype=float)
+    return bool(j.size == 0 or np.ptp(j) <= rtol * max(1.0, abs(delta_h)))
+
+
 def maximise_performance(
     c: np.ndarray, t_j: np.ndarray, perf_fn: PerfFn, epsilon: float, n_grid: int = 11
 ) -> tuple[float, float]:
@@ -251,8 +261,10 @@ def maximise_performance(
 
     The phase before delta is reached (and the fallback when the weight problem is
     infeasible): like G-SPRL's "maximise J", but along the barycentric path towards p_J only.
-    A grid over the step is exact enough (J is an estimate) and never gets stuck on a flat J;
-    ties go to the longer step, as p_J is where J is high. Returns (b_J, performance).
+    A grid over the step is exact enough (J is an estimate) and never gets stuck on a locally
+    flat J; ties go to the longer step, as p_J is where J is high. (When J is flat everywhere,
+    p_J says nothing and the caller does not move at all: see :func:`j_is_flat`.) Returns
+    (b_J, performance).
     """
     b_max = _max_step(_gram(c, t_j, t_j)[0], epsilon)
     steps = np.linspace(0.0, b_max, n_grid)
@@ -316,7 +328,8 @@ class WBSPRL(ParticleCurriculum):
         c = self.particles
         n = len(c)
         predict = self.estimator.predict
-        perf_old = float(np.mean(predict(c)))
+        j_particles = predict(c)
+        perf_old = float(np.mean(j_particles))
 
         candidates = self.ctx.space.uniform(p.n_candidates, self.rng)
         j_candidates = predict(candidates)
@@ -330,28 +343,41 @@ class WBSPRL(ParticleCurriculum):
         if not self.delta_reached and perf_old >= p.delta:
             self.delta_reached = True
         info: dict[str, Any] = {"eta": eta, "expected_J_pJ": e_pj, "pJ_reaches_delta_h": pj_ok}
-        if not self.delta_reached:
-            b_j, _ = maximise_performance(c, t_j, predict, p.epsilon)
-            beta, phase = (b_j, 0.0), "maximise_J"
-            accepted, reason = True, "delta not reached yet: maximise J towards p_J"
-        else:
+        flat = j_is_flat(np.concatenate([j_candidates, j_particles]), p.delta_h)
+        info["J_flat"] = flat
+        sol = None
+        if self.delta_reached:
             sol = solve_beta(c, t_j, t_mu, predict, p.delta, p.epsilon)
             info["optimizer"] = sol.message
-            if sol.feasible:
-                beta, phase, accepted, reason = sol.beta, "interpolate", True, "constraints hold"
-            else:
-                b_j, _ = maximise_performance(c, t_j, predict, p.epsilon)
-                beta, phase, accepted = (b_j, 0.0), "recover", False
-                reason = "weight problem infeasible: moved towards p_J to regain performance"
-                log.info("WB-SPRL: %s (J(q) = %.4g < delta = %.4g)", reason, perf_old, p.delta)
+            info["weight_problem_feasible"] = sol.feasible
+        if sol is not None and sol.feasible:
+            beta, phase, reason = sol.beta, "interpolate", "constraints hold"
+        elif flat:
+            # Equal estimates everywhere (e.g. no success yet on a sparse reward): p_J is
+            # uniform, so a step towards it would diffuse the particles without any evidence.
+            beta, phase = (0.0, 0.0), "wait"
+            reason = "J is flat: no information where performance is, particles stay"
+        elif not self.delta_reached:
+            b_j, _ = maximise_performance(c, t_j, predict, p.epsilon)
+            beta, phase, reason = (b_j, 0.0), "maximise_J", "delta not reached yet: maximise J"
+        else:
+            b_j, _ = maximise_performance(c, t_j, predict, p.epsilon)
+            beta, phase = (b_j, 0.0), "recover"
+            reason = "weight problem infeasible: moved towards p_J to regain performance"
+            log.info("WB-SPRL: %s (J(q) = %.4g < delta = %.4g)", reason, perf_old, p.delta)
 
-        new = self.ctx.space.project(interpolate(c, t_j, t_mu, beta))
+        # Kept continuous (clipped to the box only): snapping to a finite support here would
+        # undo every step shorter than half the support spacing; sample() snaps instead.
+        new = self.ctx.space.clip(interpolate(c, t_j, t_mu, beta))
         perf_new = float(np.mean(predict(new)))
         move = mean_sq_move(c, new)
         self.particles = new
         info.update(
             phase=phase,
-            accepted=accepted,
+            # The new particles are always taken (a 'wait' takes them unchanged); whether the
+            # weight problem was feasible is logged separately.
+            accepted=True,
+            moved=bool(beta[0] > 0.0 or beta[1] > 0.0),
             reason=reason,
             beta=[float(beta[0]), float(beta[1])],
             performance_old=perf_old,
