@@ -275,13 +275,33 @@ def test_plugin_declarations(plugin):
     ppo = plugin.agent_defaults("ppo")
     assert ppo["batch_size"] == 500 and ppo["n_epochs"] == 10 and ppo["gae_lambda"] == 0.995
     assert ppo["ent_coef"] == 0.0 and ppo["policy_kwargs"]["net_arch"] == [128, 128, 128]
-    assert plugin.curriculum_defaults("wb_sprl") == {"delta": 0.65, "epsilon": 1.0, "delta_h": 0.9}
-    assert plugin.curriculum_defaults("g_sprl") == {"delta": 0.65, "epsilon": 0.25}
+    success = {"value": "success"}
+    assert plugin.curriculum_defaults("wb_sprl") == {
+        "delta": 0.65,
+        "epsilon": 1.0,
+        "delta_h": 0.9,
+        "estimator": success,
+    }
+    assert plugin.curriculum_defaults("g_sprl") == {
+        "delta": 0.65,
+        "epsilon": 0.25,
+        "estimator": success,
+    }
     assert plugin.curriculum_defaults("vds")["n_ep"] == 10
     assert plugin.curriculum_defaults("np_sprl")["grid"] == 50
     obs0 = plugin.initial_observations(np.array([[5.0, 6.0], [0.0, 0.0]]), rng)
     assert obs0.shape == (2, 6) and np.all(obs0[:, 2:4] == 0) and np.all(np.abs(obs0[:, :2]) <= 1)
     np.testing.assert_array_equal(obs0[:, 4:], [[5, 6], [0, 0]])
+
+
+@pytest.mark.parametrize("name", ["g_sprl", "np_sprl", "wb_sprl", "currot"])
+def test_self_paced_defaults_are_valid_params_with_success_rate_thresholds(plugin, name):
+    """delta = .65 (and delta_H = .9) are success rates: J must be estimated from successes,
+    and the defaults must build the curriculum's real Params model."""
+    from sprlcli.registry import load
+
+    params = load("curricula", name).Params(**plugin.curriculum_defaults(name))
+    assert params.delta == 0.65 and params.estimator.value == "success"
 
 
 # ------------------------------------------------------------------------------ gym env

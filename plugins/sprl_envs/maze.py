@@ -298,12 +298,14 @@ class MazeBatchEnv(BatchEnv):
 # --------------------------------------------------------------------------- plugin
 
 
-# The paper's Tables 1 to 3, maze row (and section 5.1's 50 x 50 grid for NP-SPRL).
+# The paper's Tables 1 to 3, maze row (and section 5.1's 50 x 50 grid for NP-SPRL). delta = .65
+# and delta_H = .9 are success rates (the authors' maze code uses the undiscounted sparse reward),
+# so the self-paced curricula estimate J from episode successes, not discounted returns.
 _CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
-    "g_sprl": {"delta": 0.65, "epsilon": 0.25},
-    "np_sprl": {"delta": 0.65, "epsilon": 0.25, "grid": 50},
-    "wb_sprl": {"delta": 0.65, "epsilon": 1.0, "delta_h": 0.9},
-    "currot": {"delta": 0.65, "epsilon": 1.0},
+    "g_sprl": {"delta": 0.65, "epsilon": 0.25, "estimator": {"value": "success"}},
+    "np_sprl": {"delta": 0.65, "epsilon": 0.25, "grid": 50, "estimator": {"value": "success"}},
+    "wb_sprl": {"delta": 0.65, "epsilon": 1.0, "delta_h": 0.9, "estimator": {"value": "success"}},
+    "currot": {"delta": 0.65, "epsilon": 1.0, "estimator": {"value": "success"}},
     "alp_gmm": {"p_rand": 0.2, "n_rollout": 100, "s_buffer": 500},
     "goal_gan": {"delta_noise": 0.1, "n_rollout": 100, "p_success": 0.3},
     "acl": {"eta": 0.01, "eps": 0.2},
