@@ -42,7 +42,9 @@ class TrainSection(_Strict):
     iterations: int = Field(200, ge=1)
     steps_per_iteration: int | None = Field(None, ge=1, description="n_step; None: env default")
     n_offset: int | None = Field(None, ge=0, description="iterations without update")
-    n_envs: int = Field(8, ge=1)
+    n_envs: int | None = Field(
+        None, ge=1, description="envs stepped together; None: default_n_envs (PPO 16, else 8)"
+    )
     eval_every: int = Field(5, ge=0, description="iterations between evaluations (0: only last)")
     eval_episodes: int | None = Field(None, ge=1, description="None: the env protocol's")
     checkpoint_every: int = Field(1, ge=1)
@@ -211,6 +213,25 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def default_n_envs(agent: str, n_step: int, horizon: int) -> int:
+    """The number of envs stepped together when the user gives none: 16 for PPO where it fits.
+
+    PPO collects one rollout of ``n_step`` env steps per iteration whatever ``n_envs`` is
+    (``n_steps = n_step // n_envs``), so more envs cut the per-step overhead of the loop (one
+    policy forward and SB3's bookkeeping per vectorised step) but also cut every env's rollout
+    into shorter pieces, each ending in a bootstrapped (biased, early in training) GAE tail. 16
+    envs are used when they divide ``n_step`` exactly and leave rollouts of at least two
+    horizons (point-mass 256 >= 200 steps, maze 625 >= 400): on point-mass this learns as 8
+    envs do and is about 1.3x faster; 32 envs are faster still but learn measurably slower in
+    the first iterations (docs/performance.md). Off-policy agents (SAC) count ``train_freq`` in
+    vectorised steps, so ``n_envs`` changes their replay ratio: they keep 8, as does any PPO
+    run whose ``n_step`` the rule does not fit.
+    """
+    if agent == "ppo" and n_step % 16 == 0 and n_step // 16 >= 2 * horizon:
+        return 16
+    return 8
+
+
 def resolve(cfg: RunConfig, where: str) -> RunConfig:
     """Fill every default from the plugins and validate all plugin parameters.
 
@@ -236,9 +257,11 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
     cur_cls = registry.load("curricula", cfg.curriculum.name)
     cur_params = _deep_merge(env.curriculum_defaults(cfg.curriculum.name), cfg.curriculum.params)
     cur_params = _validate_params("curricula", cfg.curriculum.name, cur_cls, cur_params, where)
+    n_step = cfg.train.steps_per_iteration or env_cls.n_step
     train = cfg.train.model_copy(
         update={
-            "steps_per_iteration": cfg.train.steps_per_iteration or env_cls.n_step,
+            "steps_per_iteration": n_step,
+            "n_envs": cfg.train.n_envs or default_n_envs(agent_name, n_step, env_cls.horizon),
             "n_offset": env_cls.n_offset if cfg.train.n_offset is None else cfg.train.n_offset,
             "eval_episodes": cfg.train.eval_episodes or env.evaluation().episodes,
         }

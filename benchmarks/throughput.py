@@ -1,0 +1,303 @@
+"""Training throughput on point-mass: the plain SB3 loop, sprl's loop, and PPO's own ceiling.
+
+Run: /work/venv/bin/python benchmarks/throughput.py [--steps 40960] [--repeats 2] [--n-envs N]
+     [--ways a,b,c] [--sweep 8,16,32,64]
+     /work/venv/bin/python benchmarks/throughput.py --learning 8,32,single1 [--seeds 0,1,2]
+
+Every way trains the paper's point-mass PPO (4096 env steps per update, 4 epochs, 8 minibatches
+of 512, 3 x 128 tanh for policy and value, gamma .95, GAE lambda .99, entropy coefficient 0)
+for ``--steps`` env steps in this one process:
+
+(a) ``plain``: what a user would write with SB3: one gymnasium ``PointMassEnv`` in a
+    ``DummyVecEnv`` (n_steps = 4096), the curriculum (uniform random contexts) in a wrapper
+    that passes the context at reset and records each episode's discounted return;
+(b) ``sprl``: sprl's default configuration, as ``sprl train --env point_mass --curriculum
+    random`` builds it (``Session.build``: ``PointMassBatch`` behind ``CurriculumVecEnv``,
+    ``train.n_envs`` envs (default ``config.default_n_envs``: 16), n_steps = 4096 // n_envs),
+    one ``run_iteration`` per 4096 steps;
+(c) ``null``: the same PPO on a ``VecEnv`` that does no work (constant observations, zero
+    reward, never done) with the same n_envs as (b): the ceiling for this PPO.
+
+``--learning`` instead trains ``--iterations`` x 4096 steps per seed and config (``8``: sprl's
+loop with ``PointMassBatch`` and 8 envs; ``single1``: the same loop over a ``GymBatchEnv`` of
+one gymnasium ``PointMassEnv``) and prints the final train discounted return per seed.
+
+torch runs single-threaded in every way (``torch.set_num_threads(1)``, which is also what
+``sprl train`` does by default, ``train.threads = 1``): on a 2-core machine shared with other
+jobs, intra-op threads of a 128-wide MLP cost more in contention than they win. Each way is
+run ``--repeats`` times (fresh models, same seeds) and the best repeat is reported, as env
+steps per second of wall-clock time and per second of this process's CPU time
+(``time.process_time``), which other jobs on the machine disturb less.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from typing import Any
+from unittest import mock
+
+import gymnasium as gym
+import numpy as np
+import torch
+from sprl_agents.sb3 import build_policy_kwargs
+from sprl_envs.point_mass import CONTEXT_HIGH, CONTEXT_LOW, GAMMA, PointMassEnv, PointMassPlugin
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from sprlcli.api import GymBatchEnv
+from sprlcli.config import RunConfig, TrainSection, resolve
+from sprlcli.training import Session
+
+STEPS_PER_UPDATE = 4096
+SEED = 0
+
+
+def ppo_kwargs(n_envs: int) -> dict[str, Any]:
+    """The paper's point-mass PPO as the env plugin declares it, for ``n_envs`` envs."""
+    kw = PointMassPlugin(PointMassPlugin.Params()).agent_defaults("ppo")
+    kw["policy_kwargs"] = build_policy_kwargs(kw["policy_kwargs"])
+    return {**kw, "gamma": GAMMA, "n_steps": STEPS_PER_UPDATE // n_envs}
+
+
+# --------------------------------------------------------------------------- (a) plain SB3
+
+
+class UniformContextAtReset(gym.Wrapper):
+    """The curriculum of the plain loop: a uniform context per episode, returns recorded."""
+
+    def __init__(self, env: gym.Env, rng: np.random.Generator, gamma: float) -> None:
+        super().__init__(env)
+        self.rng = rng
+        self.gamma = gamma
+        self.episodes: list[tuple[np.ndarray, float]] = []
+        self._disc = 0.0
+        self._discount = 1.0
+
+    def reset(self, **kwargs):
+        self.context = self.rng.uniform(CONTEXT_LOW, CONTEXT_HIGH)
+        self._disc, self._discount = 0.0, 1.0
+        return self.env.reset(**{**kwargs, "options": {"context": self.context}})
+
+    def step(self, action):
+        obs, rew, term, trunc, info = self.env.step(action)
+        self._disc += self._discount * rew
+        self._discount *= self.gamma
+        if term or trunc:
+            self.episodes.append((self.context, self._disc))
+        return obs, rew, term, trunc, info
+
+
+def plain_model() -> PPO:
+    rng = np.random.default_rng(SEED)
+    venv = DummyVecEnv([lambda: UniformContextAtReset(PointMassEnv(), rng, GAMMA)])
+    venv.seed(SEED)
+    return PPO("MlpPolicy", venv, seed=SEED, device="cpu", verbose=0, **ppo_kwargs(1))
+
+
+# --------------------------------------------------------------------------- (b) sprl
+
+
+def gym_batch(plugin: PointMassPlugin, n_envs: int, seed: int) -> GymBatchEnv:
+    """The single-env path through sprl's loop: one gymnasium ``PointMassEnv`` per slot."""
+    return GymBatchEnv([PointMassEnv() for _ in range(n_envs)], seed)
+
+
+def sprl_session(
+    n_envs: int | None, iterations: int, seed: int = SEED, single: bool = False
+) -> Session:
+    """``sprl train --env point_mass --curriculum random`` as a session (no evaluations).
+
+    ``single`` replaces ``PointMassBatch`` by a ``GymBatchEnv`` over ``PointMassEnv``s.
+    """
+    train: dict[str, Any] = {"seed": seed, "iterations": iterations + 1, "eval_every": 0}
+    if n_envs is not None:
+        train["n_envs"] = n_envs
+    cfg = RunConfig.model_validate(
+        {
+            "env": {"name": "point_mass"},
+            "curriculum": {"name": "random"},
+            "train": TrainSection(**train).model_dump(),
+        }
+    )
+    cfg = resolve(cfg, "benchmark")
+    if not single:
+        return Session.build(cfg)
+    with mock.patch.object(PointMassPlugin, "make_batch", gym_batch):
+        return Session.build(cfg)
+
+
+# --------------------------------------------------------------------------- (c) null env
+
+
+class NullVecEnv(VecEnv):
+    """A VecEnv that does no work: constant observations, zero reward, never done."""
+
+    def __init__(self, n_envs: int) -> None:
+        space = PointMassEnv().observation_space
+        super().__init__(n_envs, space, PointMassEnv().action_space)
+        self._obs = np.zeros((n_envs, *space.shape), dtype=np.float32)
+        self._rew = np.zeros(n_envs, dtype=np.float32)
+        self._done = np.zeros(n_envs, dtype=bool)
+        self._infos: list[dict] = [{} for _ in range(n_envs)]
+
+    def reset(self):
+        return self._obs
+
+    def step_async(self, actions) -> None:
+        pass
+
+    def step_wait(self):
+        return self._obs, self._rew, self._done, self._infos
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name, indices=None):
+        return [None] * self.num_envs
+
+    def set_attr(self, attr_name, value, indices=None) -> None:
+        pass
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        return [None] * self.num_envs
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False] * self.num_envs
+
+    def seed(self, seed=None):
+        return [None] * self.num_envs
+
+
+def null_model(n_envs: int) -> PPO:
+    kw = ppo_kwargs(n_envs)
+    return PPO("MlpPolicy", NullVecEnv(n_envs), seed=SEED, device="cpu", verbose=0, **kw)
+
+
+# --------------------------------------------------------------------------- timing
+
+
+@dataclass
+class Rate:
+    wall: float  # env steps per wall-clock second
+    cpu: float  # env steps per second of process CPU time
+
+
+def timed(fn, steps: int) -> Rate:
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return Rate(steps / (time.perf_counter() - wall), steps / (time.process_time() - cpu))
+
+
+def run_plain(steps: int) -> Rate:
+    model = plain_model()
+    return timed(lambda: model.learn(total_timesteps=steps), steps)
+
+
+def run_sprl(steps: int, n_envs: int | None) -> Rate:
+    iterations = steps // STEPS_PER_UPDATE
+    session = sprl_session(n_envs, iterations)
+
+    def go() -> None:
+        for _ in range(iterations):
+            session.run_iteration()
+
+    return timed(go, iterations * STEPS_PER_UPDATE)
+
+
+def run_null(steps: int, n_envs: int) -> Rate:
+    model = null_model(n_envs)
+    return timed(lambda: model.learn(total_timesteps=steps), steps)
+
+
+def learning_levels(n_envs: int, single: bool, seed: int, iterations: int) -> list[float]:
+    """Train discounted return per iteration of a fixed-seed random-curriculum run."""
+    session = sprl_session(n_envs, iterations, seed=seed, single=single)
+    rets = [session.run_iteration()["train_discounted_return"] for _ in range(iterations)]
+    session.vec.close()
+    return rets
+
+
+def _sd(x: list[float]) -> float:
+    return float(np.std(x, ddof=1)) if len(x) > 1 else float("nan")
+
+
+def learning(configs: list[str], seeds: list[int], iterations: int, last: int = 3) -> None:
+    """Does n_envs (or the single-env path) change what is learned? Levels per seed.
+
+    ``final``: mean train discounted return over the last ``last`` iterations; ``curve``: mean
+    over all iterations (how fast it gets there).
+    """
+    print(f"train discounted return, {iterations} iterations x 4096 steps, seeds {seeds}")
+    print(f"{'config':<22}{'final':>7}{'sd':>6}{'curve':>7}{'sd':>6}  final per seed")
+    for conf in configs:
+        single = conf.startswith("single")
+        n_envs = int(conf.removeprefix("single"))
+        curves = [learning_levels(n_envs, single, s, iterations) for s in seeds]
+        final = [float(np.mean(c[-last:])) for c in curves]
+        curve = [float(np.mean(c)) for c in curves]
+        name = f"{'GymBatchEnv' if single else 'PointMassBatch'} x {n_envs}"
+        print(
+            f"{name:<22}{np.mean(final):>7.2f}{_sd(final):>6.2f}{np.mean(curve):>7.2f}"
+            f"{_sd(curve):>6.2f}  " + " ".join(f"{v:.2f}" for v in final),
+            flush=True,
+        )
+
+
+def best(fn, repeats: int) -> Rate:
+    rates = [fn() for _ in range(repeats)]
+    return Rate(max(r.wall for r in rates), max(r.cpu for r in rates))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--steps", type=int, default=10 * STEPS_PER_UPDATE)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--n-envs", type=int, default=None, help="(b)/(c); default: sprl's default")
+    ap.add_argument("--ways", default="a,b,c")
+    ap.add_argument("--sweep", default="", help="comma list of n_envs: (b) and (c) for each")
+    ap.add_argument(
+        "--learning",
+        default="",
+        help="comma list of configs (8, 32, single1, ...): learning levels instead of speed",
+    )
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--iterations", type=int, default=15)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    if args.learning:
+        seeds = [int(x) for x in args.seeds.split(",")]
+        learning(args.learning.split(","), seeds, args.iterations)
+        return
+    n_envs = args.n_envs or sprl_session(None, 1).cfg.train.n_envs
+    ways = args.ways.split(",")
+    print(f"{args.steps} env steps per run, best of {args.repeats}; torch threads 1")
+    print(f"{'way':<28}{'steps/wall s':>14}{'steps/CPU s':>14}")
+
+    def show(name: str, r: Rate) -> None:
+        print(f"{name:<28}{r.wall:>14,.0f}{r.cpu:>14,.0f}", flush=True)
+
+    res: dict[str, Rate] = {}
+    if "a" in ways:
+        res["a"] = best(lambda: run_plain(args.steps), args.repeats)
+        show("(a) plain SB3, 1 env", res["a"])
+    if "b" in ways:
+        res["b"] = best(lambda: run_sprl(args.steps, args.n_envs), args.repeats)
+        show(f"(b) sprl default, {n_envs} envs", res["b"])
+    if "c" in ways:
+        res["c"] = best(lambda: run_null(args.steps, n_envs), args.repeats)
+        show(f"(c) null env, {n_envs} envs", res["c"])
+    for k in [int(x) for x in args.sweep.split(",") if x]:
+        show(f"sprl, {k} envs", best(lambda k=k: run_sprl(args.steps, k), args.repeats))
+        show(f"null, {k} envs", best(lambda k=k: run_null(args.steps, k), args.repeats))
+    for num, den in (("b", "a"), ("b", "c")):
+        if num in res and den in res:
+            print(
+                f"{num}/{den}: {res[num].wall / res[den].wall:.2f} (wall), "
+                f"{res[num].cpu / res[den].cpu:.2f} (CPU)"
+            )
+
+
+if __name__ == "__main__":
+    main()
