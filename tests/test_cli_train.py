@@ -124,10 +124,10 @@ def test_sigkill_then_resume_keeps_finished_iterations(tmp_path):
         "train.eval_every=0",
     ]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    latest = run / "checkpoints" / "LATEST"
+    metrics = run / "metrics.csv"
     deadline = time.time() + 240
     while time.time() < deadline:
-        if latest.exists() and latest.read_text().strip() >= "iter_00002":
+        if metrics.exists() and len(read_rows(run)) >= 2:  # metrics.csv is replaced atomically
             break
         if proc.poll() is not None:
             pytest.fail("training finished before it could be killed")
