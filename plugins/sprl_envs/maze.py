@@ -18,6 +18,7 @@ most 3 * 0.1 = 0.3 (Euclidean).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any, ClassVar
@@ -390,7 +391,7 @@ class MazePlugin(EnvPlugin):
         return {}
 
     def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
-        return dict(_CURRICULUM_DEFAULTS.get(curriculum, {}))
+        return copy.deepcopy(_CURRICULUM_DEFAULTS.get(curriculum, {}))
 
     def initial_observations(self, contexts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """s0 for each context: a start position uniform in [-1, 1]^2, zero velocity."""

@@ -13,6 +13,7 @@ give the same trajectories for the same actions and noise.
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import gymnasium as gym
@@ -237,7 +238,7 @@ class PointMassPlugin(EnvPlugin):
         return {}
 
     def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
-        return _CURRICULUM_DEFAULTS.get(curriculum, {})
+        return copy.deepcopy(_CURRICULUM_DEFAULTS.get(curriculum, {}))
 
     def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
         import matplotlib
