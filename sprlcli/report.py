@@ -257,7 +257,7 @@ def build_report(exp: Experiment) -> dict[str, Any]:
         "spec": spec.name,
         "profile": exp.profile,
         "metric": ev.metric,
-        "final": f"mean of the last {ev.final_last} evaluation(s) of each run",
+        "final": f"mean of the last (up to) {ev.final_last} evaluations of each run",
         "runs": len(exp.runs),
         "runs_complete": sum(r.complete for r in exp.runs),
         "complete": complete,
