@@ -56,9 +56,10 @@ curricula:
     epsilon: 0.25
     std_lower_bound: null
     kl_threshold: 8000.0
-    estimator: {kind: auto, value: discounted_return, bandwidth: null, history: 500, window: 10}
+    estimator: {kind: auto, value: success, bandwidth: null, history: 500, window: 10}
     kl_samples: 1000
     atom_std: 0.01
+    atom_radius: 0.01
     gtol: 0.0001
     xtol: 1.0e-06
     maxiter: 200
@@ -69,7 +70,7 @@ curricula:
     entropy_lower_bound: null
     kl_threshold: 1000.0
     grid: 50
-    estimator: {kind: auto, value: discounted_return, bandwidth: null, history: 500, window: 10}
+    estimator: {kind: auto, value: success, bandwidth: null, history: 500, window: 10}
     tol: 0.0001
   wb_sprl:
     delta: 0.65
@@ -80,7 +81,7 @@ curricula:
     blur: 0.01
     scaling: 0.9
     ot_backend: auto
-    estimator: {kind: auto, value: discounted_return, bandwidth: null, history: 500, window: 10}
+    estimator: {kind: auto, value: success, bandwidth: null, history: 500, window: 10}
   currot:
     delta: 0.65
     epsilon: 1.0
@@ -90,7 +91,7 @@ curricula:
     blur: 0.01
     scaling: 0.9
     ot_backend: auto
-    estimator: {kind: auto, value: discounted_return, bandwidth: null, history: 500, window: 10}
+    estimator: {kind: auto, value: success, bandwidth: null, history: 500, window: 10}
   alp_gmm:
     {p_rand: 0.2, n_rollout: 100, s_buffer: 500, k_min: 2, k_max: 10, n_init: 1, value: discounted_return}
   goal_gan:

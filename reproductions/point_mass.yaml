@@ -62,6 +62,7 @@ curricula:
     estimator: {kind: auto, value: discounted_return, bandwidth: null, history: 500, window: 10}
     kl_samples: 1000
     atom_std: 0.01
+    atom_radius: 0.01
     gtol: 0.0001
     xtol: 1.0e-06
     maxiter: 200
