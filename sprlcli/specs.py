@@ -359,7 +359,14 @@ def load_spec(path: Path) -> Spec:
 
 def spec_dirs() -> list[Path]:
     """Where bundled specs are looked up, in order."""
-    dirs = [Path(__file__).resolve().parents[1] / "reproductions"]
+    dirs = []
+    try:  # the specs installed with sprl (package data of sprl_reproductions)
+        from importlib.resources import files
+
+        dirs.append(Path(str(files("sprl_reproductions"))))
+    except (ImportError, TypeError):
+        pass
+    dirs.append(Path(__file__).resolve().parents[1] / "reproductions")
     for part in os.environ.get(REPRODUCTIONS_ENV, "").split(os.pathsep):
         if part:
             dirs.append(Path(part))
