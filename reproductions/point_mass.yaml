@@ -140,12 +140,13 @@ profiles:
     curricula: [default, g_sprl, np_sprl, wb_sprl]
   smoke:
     description: >-
-      Minutes: target mu1, 4 curricula, 2 seeds, 3 iterations of 2048 steps. Claims are shown
-      but not enforced (the budget is far too small for them to hold).
-    iterations: 3
+      Minutes: target mu1, 4 curricula, 2 seeds, 6 iterations of 2048 steps (evaluated every
+      2, so the curves have points). Claims are shown but not enforced (the budget is far too
+      small for them to hold).
+    iterations: 6
     steps_per_iteration: 2048
     n_offset: 1
-    eval_every: 0
+    eval_every: 2
     eval_episodes: 20
     seeds: 2
     targets: [mu1]

@@ -516,6 +516,18 @@ def pick_iterations(available: list[int], k: int = 5) -> list[int]:
     return [available[i] for i in idx]
 
 
+def _context_names(env_name: str) -> tuple[str, ...]:
+    """Axis names from the env plugin's context space; none if the plugin cannot load."""
+    from sprlcli import registry
+    from sprlcli.errors import SprlError
+
+    try:
+        cls = registry.load("envs", env_name)
+        return tuple(cls(cls.Params()).context_space.names)
+    except (SprlError, Exception):  # a report must still draw without the plugin
+        return ()
+
+
 def plot_contexts(exp: Experiment, out_dir: Path, k: int = 5) -> list[Path]:
     """The SPRL variants' context distributions over iterations (Figures 4, 5, 7).
 
@@ -527,6 +539,7 @@ def plot_contexts(exp: Experiment, out_dir: Path, k: int = 5) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    names = _context_names(exp.spec.env.name)
     written = []
     for t in dict.fromkeys(r.target for r in exp.runs):
         for c in SPRL_VARIANTS:
@@ -560,9 +573,15 @@ def plot_contexts(exp: Experiment, out_dir: Path, k: int = 5) -> list[Path]:
                         ax.scatter(p[:, 0], p[:, 1], s=4, alpha=0.5)
                     ax.set_xlim(lo[0], hi[0])
                     ax.set_ylim(lo[1], hi[1])
+                    if len(names) >= 2:
+                        ax.set_xlabel(names[0])
+                        ax.set_ylabel(names[1])
                 else:
                     ax.hist(p[:, 0], bins=30, range=(lo[0], hi[0]), weights=w, color="C1")
                     ax.set_xlim(lo[0], hi[0])
+                    if names:
+                        ax.set_xlabel(names[0])
+                        ax.set_ylabel("probability" if w is not None else "particles")
                 ax.set_title(f"iteration {it}", fontsize=9)
             fig.suptitle(f"{exp.spec.name} {t}: {c} contexts (seed {run.seed})", fontsize=10)
             fig.tight_layout()
