@@ -54,34 +54,30 @@ def substeps(
     state = np.asarray(state, dtype=np.float64)
     pos, vel = state[:, 0::2], state[:, 1::2]  # (n, 2) each: (x, y) and (xdot, ydot)
     acc = ACTION_GAIN * np.clip(action, -10.0, 10.0) + NOISE_STD * noise  # (N_SUBSTEPS, n, 2)
-    # Fast path while no point crosses the wall (most substeps): no masks, no copies.
-    # ``crashed`` is None until the first crossing; from then on every substep is masked.
-    crashed: np.ndarray | None = None
+    crashed = np.zeros(len(state), dtype=bool)
+    any_crashed = False
     for k in range(N_SUBSTEPS):
+        # Every substep builds fresh arrays, so the caller's state is never written.
         new_pos = np.minimum(np.maximum(pos + DT * vel, -4.0), 4.0)
         new_vel = vel + DT * acc[k]
         y0, y1 = pos[:, 1], new_pos[:, 1]
         crosses = ((y0 >= 0) & (y1 < 0)) | ((y0 <= 0) & (y1 > 0))
-        if crashed is None:
-            if not crosses.any():
-                pos, vel = new_pos, new_vel
-                continue
-            crashed = np.zeros(len(state), dtype=bool)
-            pos, vel = pos.copy(), vel.copy()  # written in place below; never the caller's
-        live = ~crashed
-        with np.errstate(divide="ignore", invalid="ignore"):
-            alpha = np.where(crosses, (0.0 - y0) / (y1 - y0), 0.0)
-        x_cross = alpha * new_pos[:, 0] + (1.0 - alpha) * pos[:, 0]
-        crash = crosses & (np.abs(x_cross - context[:, 0]) > 0.5 * context[:, 1]) & live
-        new_pos[crash, 0] = x_cross[crash]
-        new_pos[crash, 1] = 0.0
-        new_vel[crash] = 0.0
-        pos[live] = new_pos[live]
-        vel[live] = new_vel[live]
-        crashed |= crash
+        # Fast path (most substeps): nobody crosses the wall and nobody has crashed.
+        if any_crashed or crosses.any():
+            with np.errstate(divide="ignore", invalid="ignore"):
+                alpha = np.where(crosses, (0.0 - y0) / (y1 - y0), 0.0)
+            x_cross = alpha * new_pos[:, 0] + (1.0 - alpha) * pos[:, 0]
+            crash = crosses & (np.abs(x_cross - context[:, 0]) > 0.5 * context[:, 1]) & ~crashed
+            new_pos[crash, 0] = x_cross[crash]
+            new_pos[crash, 1] = 0.0
+            new_vel[crash] = 0.0
+            new_pos[crashed], new_vel[crashed] = pos[crashed], vel[crashed]  # frozen
+            crashed |= crash
+            any_crashed = bool(crashed.any())
+        pos, vel = new_pos, new_vel
     out = np.empty((len(state), 4))
     out[:, 0::2], out[:, 1::2] = pos, vel
-    return out, np.zeros(len(state), dtype=bool) if crashed is None else crashed
+    return out, crashed
 
 
 def reward_and_success(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
