@@ -25,7 +25,8 @@ one gymnasium ``PointMassEnv``) and prints the final train discounted return per
 torch runs single-threaded in every way (``torch.set_num_threads(1)``, which is also what
 ``sprl train`` does by default, ``train.threads = 1``): on a 2-core machine shared with other
 jobs, intra-op threads of a 128-wide MLP cost more in contention than they win. Each way is
-run ``--repeats`` times (fresh models, same seeds) and the best repeat is reported, as env
+run ``--repeats`` times (fresh models, same seeds; the ways interleaved, so a burst of load
+from other jobs hits all of them) and the best repeat is reported, as env
 steps per second of wall-clock time and per second of this process's CPU time
 (``time.process_time``), which other jobs on the machine disturb less.
 """
@@ -33,7 +34,9 @@ steps per second of wall-clock time and per second of this process's CPU time
 from __future__ import annotations
 
 import argparse
+import gc
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 from unittest import mock
@@ -185,6 +188,7 @@ class Rate:
 
 
 def timed(fn, steps: int) -> Rate:
+    gc.collect()  # garbage of earlier runs (SB3 models hold reference cycles) stays out
     wall, cpu = time.perf_counter(), time.process_time()
     fn()
     return Rate(steps / (time.perf_counter() - wall), steps / (time.process_time() - cpu))
@@ -245,9 +249,14 @@ def learning(configs: list[str], seeds: list[int], iterations: int, last: int = 
         )
 
 
-def best(fn, repeats: int) -> Rate:
-    rates = [fn() for _ in range(repeats)]
-    return Rate(max(r.wall for r in rates), max(r.cpu for r in rates))
+def best_interleaved(runs: dict[str, Callable[[], Rate]], repeats: int) -> dict[str, Rate]:
+    """Best rate of each run over ``repeats`` rounds, the runs interleaved within each round
+    (so a burst of load from other jobs hits every way rather than one)."""
+    rates: dict[str, list[Rate]] = {k: [] for k in runs}
+    for _ in range(repeats):
+        for k, fn in runs.items():
+            rates[k].append(fn())
+    return {k: Rate(max(r.wall for r in rs), max(r.cpu for r in rs)) for k, rs in rates.items()}
 
 
 def main() -> None:
@@ -278,19 +287,19 @@ def main() -> None:
     def show(name: str, r: Rate) -> None:
         print(f"{name:<28}{r.wall:>14,.0f}{r.cpu:>14,.0f}", flush=True)
 
-    res: dict[str, Rate] = {}
+    runs: dict[str, tuple[str, Callable[[], Rate]]] = {}
     if "a" in ways:
-        res["a"] = best(lambda: run_plain(args.steps), args.repeats)
-        show("(a) plain SB3, 1 env", res["a"])
+        runs["a"] = ("(a) plain SB3, 1 env", lambda: run_plain(args.steps))
     if "b" in ways:
-        res["b"] = best(lambda: run_sprl(args.steps, args.n_envs), args.repeats)
-        show(f"(b) sprl default, {n_envs} envs", res["b"])
+        runs["b"] = (f"(b) sprl default, {n_envs} envs", lambda: run_sprl(args.steps, n_envs))
     if "c" in ways:
-        res["c"] = best(lambda: run_null(args.steps, n_envs), args.repeats)
-        show(f"(c) null env, {n_envs} envs", res["c"])
+        runs["c"] = (f"(c) null env, {n_envs} envs", lambda: run_null(args.steps, n_envs))
     for k in [int(x) for x in args.sweep.split(",") if x]:
-        show(f"sprl, {k} envs", best(lambda k=k: run_sprl(args.steps, k), args.repeats))
-        show(f"null, {k} envs", best(lambda k=k: run_null(args.steps, k), args.repeats))
+        runs[f"sprl{k}"] = (f"sprl, {k} envs", lambda k=k: run_sprl(args.steps, k))
+        runs[f"null{k}"] = (f"null, {k} envs", lambda k=k: run_null(args.steps, k))
+    res = best_interleaved({k: fn for k, (_, fn) in runs.items()}, args.repeats)
+    for k, (name, _) in runs.items():
+        show(name, res[k])
     for num, den in (("b", "a"), ("b", "c")):
         if num in res and den in res:
             print(
