@@ -37,7 +37,8 @@ agent:
   name: sac
   params:
     train_freq: 5
-    gradient_steps: 1
+    gradient_steps: 8  # = train.n_envs: SB3 counts train_freq in vectorised steps, so one
+                       # gradient step per 5 env steps (the paper) needs n_envs steps per call
     batch_size: 512
     buffer_size: 100000
     learning_rate: 0.0003

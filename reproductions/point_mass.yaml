@@ -21,7 +21,7 @@ train:
   iterations: 200
   steps_per_iteration: 4096
   n_offset: 5
-  n_envs: 8
+  n_envs: 16  # learns as 8 do and is ~1.3x faster (docs/performance.md)
   eval_every: 5
   eval_episodes: 50
   checkpoint_every: 1

@@ -293,8 +293,12 @@ class Agent(abc.ABC):
         raise NotImplementedError(f"{type(self).__name__} has no critic V(s)")
 
     @abc.abstractmethod
-    def save(self, path: str) -> None:
-        """Write the agent (weights and optimiser state) to ``path`` (a file)."""
+    def save(self, path: str, include_buffers: bool = True) -> None:
+        """Write the agent (weights and optimiser state) to ``path`` (a file).
+
+        ``include_buffers=False`` (the final model) may leave out what only resuming needs,
+        such as a replay buffer.
+        """
 
     @abc.abstractmethod
     def load(self, path: str) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import json
 import os
 import sys
@@ -16,7 +17,14 @@ from rich.table import Table
 from rich.text import Text
 
 from sprlcli import __version__, registry
-from sprlcli.errors import EXIT_INTERRUPTED, ConfigError, PluginError, SprlError, UsageError
+from sprlcli.errors import (
+    EXIT_INTERRUPTED,
+    ConfigError,
+    Interrupted,
+    PluginError,
+    SprlError,
+    UsageError,
+)
 
 EXIT_CODES_HELP = """Exit codes: 0 ok; 1 runtime failure; 2 usage; 3 config or input error;
 4 plugin error; 5 runs completed but a paper claim failed; 130 interrupted (the last
@@ -39,22 +47,6 @@ def _click_exceptions(name: str) -> tuple[type[BaseException], ...]:
 CLICK_USAGE_ERRORS = _click_exceptions("UsageError")
 CLICK_ABORTS = _click_exceptions("Abort")
 
-
-def _click_exceptions(name: str) -> tuple[type[BaseException], ...]:
-    """``name`` from click and from the copy of click that newer typers vendor."""
-    found = [getattr(click.exceptions, name)]
-    try:
-        from typer._click import exceptions as vendored  # typer >= 0.25 ships its own click
-    except ImportError:
-        pass
-    else:
-        if hasattr(vendored, name):
-            found.append(getattr(vendored, name))
-    return tuple(found)
-
-
-CLICK_USAGE_ERRORS = _click_exceptions("UsageError")
-CLICK_ABORTS = _click_exceptions("Abort")
 
 app = typer.Typer(
     help="Curriculum reinforcement learning: self-paced RL, baselines and the paper's "
@@ -123,27 +115,18 @@ def train(
     from sprlcli.training import train as run_training
 
     if resume is not None:
-        given = [env, target, agent, curriculum, seed, steps_per_iteration, n_envs, config]
-        if any(v is not None for v in given) or set_:
+        from sprlcli.resume import prepare_resume
+
+        given = [env, target, agent, curriculum, seed, steps_per_iteration, n_envs, config, out_dir]
+        if any(v is not None for v in given) or set_ or overwrite:
             raise UsageError(
                 "--resume continues a run with its saved config; only --iterations may be "
                 "given with it (to extend the run)."
             )
-        run = RunDir.open(resume)
-        raw = cfgmod.load_yaml(run.config_path)
-        if iterations is not None:
-            raw.setdefault("train", {})["iterations"] = iterations
-        cfg = cfgmod.validate(raw, str(run.config_path))
-        cfgmod.resolve(cfg, str(run.config_path))  # the plugins must still load
-        if iterations is not None:
-            from sprlcli.runs import atomic_write_text
-
-            atomic_write_text(run.config_path, cfgmod.to_yaml(cfg))
-            (run.path / "COMPLETE").unlink(missing_ok=True)
-        if run.is_complete:
-            err.print(f"[green]{run.path} is already complete.[/]")
+        run, cfg, session = prepare_resume(resume, iterations, sys.argv)
+        if session is None:
+            err.print(f"{run.path} is already complete.")
             return
-        session = Session.build(cfg)
     else:
         file_data = cfgmod.load_yaml(config) if config else {}
         flags = {
@@ -164,17 +147,35 @@ def train(
         session = Session.build(cfg)
         run = RunDir.create(path, cfg, sys.argv, overwrite=overwrite)
     show = not json_out and err.is_terminal
-    with TrainProgress(err, enabled=show) as progress:
-        if not json_out:
-            err.print(f"run directory: {run.path}")
-        session = run_training(
-            cfg, run, resume=resume is not None, on_event=progress.event, session=session
-        )
+    try:
+        with TrainProgress(err, enabled=show) as progress:
+            if not json_out:
+                err.print(f"run directory: {run.path}")
+            session = run_training(cfg, run, on_event=progress.event, session=session)
+    except KeyboardInterrupt:
+        done = session.rows[-1]["iteration"] if session.rows else 0
+        raise Interrupted(
+            f"interrupted; {run.path} keeps its last checkpoint (iteration {done} of "
+            f"{cfg.train.iterations}). Continue with `sprl train --resume {run.path}`."
+        ) from None
     final = session.rows[-1] if session.rows else {}
     if json_out:
-        print(json.dumps({"run_dir": str(run.path), "final": final}, default=float))
+        print(json.dumps({"run_dir": str(run.path), "final": jsonable(final)}))
     else:
         _print_row_table(final, f"final iteration of {run.path}")
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` with NaN / inf floats as None, so ``--json`` output is valid JSON."""
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
 
 
 def _default_run_dir(cfg) -> Path:
@@ -198,7 +199,7 @@ def _print_row_table(row: dict[str, Any], title: str) -> None:
 @app.command()
 def evaluate(
     run_dir: Annotated[Path, typer.Argument(help="A run directory written by sprl train.")],
-    episodes: Annotated[int | None, typer.Option(help="Episodes per target.")] = None,
+    episodes: Annotated[int | None, typer.Option(min=1, help="Episodes per target.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the evaluation contexts.")] = 0,
     checkpoint: Annotated[
         bool, typer.Option(help="Use the latest checkpoint even if a final model exists.")
@@ -212,7 +213,7 @@ def evaluate(
 
     results = evaluate_run(run_dir, episodes=episodes, seed=seed, use_checkpoint=checkpoint)
     if json_out:
-        print(json.dumps(results, default=float, indent=2))
+        print(json.dumps(jsonable(results), indent=2))
         return
     table = Table(title=f"evaluation of {run_dir} ({results['model']})")
     table.add_column("metric")
@@ -260,10 +261,15 @@ def plugins_check(
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Import plugins and validate their contract; exit 4 if the named one is broken."""
-    if name is not None and not any(
-        info.name == name for kind in registry.GROUPS for info in registry.list_plugins(kind)
-    ):
-        registry.find("curricula", name)  # raises the "did you mean" PluginError
+    if name is not None:
+        every = [info.name for kind in registry.GROUPS for info in registry.list_plugins(kind)]
+        if name not in every:
+            close = difflib.get_close_matches(name, every, n=1)
+            hint = f" Did you mean '{close[0]}'?" if close else ""
+            raise PluginError(
+                f"no plugin named '{name}' in any group ({', '.join(registry.GROUPS.values())})."
+                f"{hint} `sprl plugins list` shows all plugins."
+            )
     results = registry.check(name=name)
     if json_out:
         print(
@@ -319,28 +325,45 @@ def render(
     title: Annotated[str, typer.Option(help="Figure title.")] = "",
 ) -> None:
     """Draw an env (and contexts, e.g. a run's curriculum snapshot) to a PNG."""
+    import tempfile
+
     from sprlcli import config as cfgmod
 
+    if out_path.suffix.lower() != ".png":
+        raise ConfigError(f"--out {out_path}: sprl render writes PNG files (use a .png name).")
+    if not out_path.parent.is_dir():
+        raise ConfigError(f"--out {out_path}: the folder {out_path.parent} does not exist.")
     env_cls = registry.load("envs", env)
     raw: dict[str, Any] = {}
     for item in set_ or []:
         path, value = cfgmod.parse_set(item)
         raw[path[-1]] = value
-    try:
-        plugin = env_cls(env_cls.Params.model_validate(raw))
-    except Exception as exc:
-        raise ConfigError(f"invalid env parameters for '{env}': {exc}") from None
+    params = cfgmod.validate_params("envs", env, env_cls, raw, "--set")
+    plugin = env_cls(env_cls.Params.model_validate(params))
+    dim = plugin.context_space.dim
     pts = None
     if contexts is not None:
         from sprlcli.particles_io import read_particles
 
-        pts = read_particles(contexts)[0]
+        pts = read_particles(contexts).particles
+        where = str(contexts)
     elif context:
         pts = np.asarray(context, dtype=float)[None]
+        where = "--context"
+    if pts is not None and pts.shape[1] != dim:
+        raise ConfigError(
+            f"{where} holds {pts.shape[1]}-D contexts but env '{env}' has {dim}-D contexts "
+            f"({', '.join(plugin.context_space.names)})."
+        )
+    fd, tmp = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.stem}.", suffix=".png")
+    os.close(fd)
     try:
-        plugin.render(str(out_path), pts, title)
+        plugin.render(tmp, pts, title)
+        os.replace(tmp, out_path)
     except NotImplementedError as exc:
         raise ConfigError(f"env '{env}' cannot render: {exc}") from None
+    finally:
+        Path(tmp).unlink(missing_ok=True)
     err.print(f"wrote {out_path}")
 
 

@@ -176,7 +176,7 @@ def validate(data: dict[str, Any], where: str) -> RunConfig:
         raise ConfigError(format_validation(exc, where)) from None
 
 
-def _validate_params(kind: str, name: str, cls: type, params: dict, where: str) -> dict:
+def validate_params(kind: str, name: str, cls: type, params: dict, where: str) -> dict:
     section = registry.KIND_SINGULAR[kind]
     try:
         model = cls.Params.model_validate(params)
@@ -239,7 +239,7 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
     agent / curriculum params hold the env's paper defaults under the user's values.
     """
     env_cls = registry.load("envs", cfg.env.name)
-    env_params = _validate_params("envs", cfg.env.name, env_cls, cfg.env.params, where)
+    env_params = validate_params("envs", cfg.env.name, env_cls, cfg.env.params, where)
     env = env_cls(env_cls.Params.model_validate(env_params))
     targets = env.targets()
     target = cfg.env.target or env_cls.default_target
@@ -253,10 +253,10 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
     agent_name = cfg.agent.name or env_cls.default_agent
     agent_cls = registry.load("agents", agent_name)
     agent_params = _deep_merge(env.agent_defaults(agent_name), cfg.agent.params)
-    agent_params = _validate_params("agents", agent_name, agent_cls, agent_params, where)
+    agent_params = validate_params("agents", agent_name, agent_cls, agent_params, where)
     cur_cls = registry.load("curricula", cfg.curriculum.name)
     cur_params = _deep_merge(env.curriculum_defaults(cfg.curriculum.name), cfg.curriculum.params)
-    cur_params = _validate_params("curricula", cfg.curriculum.name, cur_cls, cur_params, where)
+    cur_params = validate_params("curricula", cfg.curriculum.name, cur_cls, cur_params, where)
     n_step = cfg.train.steps_per_iteration or env_cls.n_step
     train = cfg.train.model_copy(
         update={
@@ -266,12 +266,34 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
             "eval_episodes": cfg.train.eval_episodes or env.evaluation().episodes,
         }
     )
+    _check_iteration(train, agent_cls, agent_name, agent_params, where)
     return RunConfig(
         env=EnvSection(name=cfg.env.name, target=target, params=env_params),
         agent=AgentSection(name=agent_name, params=agent_params),
         curriculum=PluginSection(name=cfg.curriculum.name, params=cur_params),
         train=train,
     )
+
+
+def _check_iteration(
+    train: TrainSection, agent_cls: type, agent_name: str, params: dict, where: str
+) -> None:
+    """One iteration is exactly n_step env steps: all envs advance equally, and an agent that
+    collects fixed rollouts (PPO's n_steps) must collect exactly one per iteration."""
+    n_step, n_envs = train.steps_per_iteration, train.n_envs
+    if n_step % n_envs:
+        fits = [k for k in (1, 2, 4, 8, 16, 32) if n_step % k == 0 and k <= n_step]
+        raise ConfigError(
+            f"train.steps_per_iteration={n_step} is not a multiple of train.n_envs={n_envs} "
+            f"(in {where}): every iteration advances all envs by the same number of steps. "
+            f"n_envs that fit: {', '.join(map(str, fits))}."
+        )
+    check = getattr(agent_cls, "validate_iteration", None)
+    if check is not None:
+        try:
+            check(params, n_step, n_envs)
+        except ValueError as exc:
+            raise ConfigError(f"agent '{agent_name}' in {where}: {exc}") from None
 
 
 def to_yaml(cfg: RunConfig) -> str:

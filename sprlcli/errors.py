@@ -42,3 +42,9 @@ EXIT_CONFIG = 3
 EXIT_PLUGIN = 4
 EXIT_CLAIM_FAILED = 5
 EXIT_INTERRUPTED = 130
+
+
+class Interrupted(SprlError):
+    """Ctrl-C / SIGINT: the last checkpoint stands (exit 130)."""
+
+    exit_code = 130

@@ -24,7 +24,8 @@ def evaluate_run(
     session = Session.build(cfg)
     try:
         ckpt = run.latest_checkpoint()
-        if run.final_model.exists() and not use_checkpoint:
+        # A run that is not complete (e.g. being extended) has no current final model.
+        if run.final_model.exists() and run.is_complete and not use_checkpoint:
             session.agent.load(str(run.final_model))
             model = "final model"
         elif ckpt is not None:

@@ -220,8 +220,16 @@ class RunDir:
 
     @staticmethod
     def load_state(checkpoint: Path) -> dict[str, Any]:
-        with (checkpoint / "state.pkl").open("rb") as fh:
-            return pickle.load(fh)
+        path = checkpoint / "state.pkl"
+        try:
+            with path.open("rb") as fh:
+                return pickle.load(fh)
+        except Exception as exc:  # truncated or foreign file: name it instead of crashing
+            raise ConfigError(
+                f"checkpoint {path} cannot be read ({type(exc).__name__}: {exc}). Delete "
+                f"{checkpoint} and point {checkpoint.parent / 'LATEST'} at an older checkpoint, "
+                "or start the run again with --overwrite."
+            ) from None
 
     def mark_complete(self) -> None:
         atomic_write_text(self.path / "COMPLETE", time.strftime("%Y-%m-%dT%H:%M:%S%z"))

@@ -32,6 +32,7 @@ from sprlcli.api import (
     EnvPlugin,
 )
 from sprlcli.config import RunConfig
+from sprlcli.errors import ConfigError
 from sprlcli.evaluation import evaluate
 from sprlcli.runs import RunDir, save_snapshot_npz
 from sprlcli.vecenv import CurriculumVecEnv
@@ -131,6 +132,8 @@ class Session:
             "rows": self.rows,
             "updates": self.updates,
             "torch_rng": torch.get_rng_state(),
+            # SB3 shuffles PPO minibatches and samples SAC replay with numpy's global RNG.
+            "numpy_global_rng": np.random.get_state(),  # noqa: NPY002 - SB3 uses it
             "env_steps": self.vec.total_steps,
         }
 
@@ -139,13 +142,18 @@ class Session:
         if ckpt is None:
             return False
         state = run.load_state(ckpt)
-        self.agent.load(str(ckpt / "agent.zip"))
+        agent_file = ckpt / "agent.zip"
+        if not agent_file.exists():
+            raise ConfigError(f"checkpoint {ckpt} has no agent file {agent_file.name}.")
+        self.agent.load(str(agent_file))
         self.curriculum.load_state_dict(state["curriculum"])
         self.rows = state["rows"]
         self.updates = state["updates"]
         self.iteration = state["iteration"]
         self.vec.total_steps = state["env_steps"]
         torch.set_rng_state(state["torch_rng"])
+        if "numpy_global_rng" in state:
+            np.random.set_state(state["numpy_global_rng"])  # noqa: NPY002 - SB3 uses it
         return True
 
     # -- one iteration --------------------------------------------------------------------------
@@ -272,7 +280,7 @@ def train(
                 run.write_updates(session.updates)
             emit("iteration", row)
         run.final_model.parent.mkdir(parents=True, exist_ok=True)
-        session.agent.save(str(run.final_model))
+        session.agent.save(str(run.final_model), include_buffers=False)
         run.mark_complete()
         emit("done", {})
     finally:

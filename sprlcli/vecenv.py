@@ -76,7 +76,10 @@ class CurriculumVecEnv(VecEnv):
         trunc = trunc | (self._len >= self.horizon)
         done = term | trunc
         if self.transition_hook is not None:
-            self.transition_hook(self._obs, self._actions, rew, obs, done, self.contexts.copy())
+            # Copies: the resets below overwrite these rows with the next episodes' starts.
+            self.transition_hook(
+                self._obs.copy(), self._actions, rew, obs.copy(), done, self.contexts.copy()
+            )
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         idx = np.flatnonzero(done)
         if idx.size:

@@ -177,6 +177,13 @@ def test_sigkill_then_resume_keeps_finished_iterations(tmp_path):
         (["--set", "train.iterations=many"], 3, "train.iterations"),
         (["--set", "curriculum.params.delta=1"], 3, "unknown parameter"),
         (["--iterations", "0"], 3, "train.iterations"),
+        (["--steps-per-iteration", "1000", "--n-envs", "7"], 3, "not a multiple of train.n_envs"),
+        (
+            ["--steps-per-iteration", "1024", "--n-envs", "4", "--set", "agent.n_steps=512"],
+            3,
+            "agent.n_steps=512",
+        ),
+        (["--set", "agent.policy_kwargs.activation_fn=sigmoid"], 3, "unknown activation_fn"),
         (["--bogus-flag"], 2, "No such option"),
     ],
 )
@@ -212,3 +219,41 @@ def test_help_documents_exit_codes(sprl):
     assert res.returncode == 0
     for code in ("0 ok", "2 usage", "3 config", "4", "130 interrupted"):
         assert code in " ".join(res.stdout.split())
+
+
+def test_resume_checks_before_writing_and_json_is_valid(sprl, tmp_path):
+    run = tmp_path / "run"
+    res = sprl("train", "--iterations", "2", "--out", str(run), *SMALL)
+    assert res.returncode == 0, res.stderr
+    config_before = (run / "config.yaml").read_text()
+    shorter = sprl("train", "--resume", str(run), "--iterations", "1")
+    assert shorter.returncode == 3 and "would shorten it" in shorter.stderr
+    assert (run / "config.yaml").read_text() == config_before and (run / "COMPLETE").exists()
+    mixed = sprl("train", "--resume", str(run), "--seed", "3")
+    assert mixed.returncode == 2
+    longer = sprl("train", "--resume", str(run), "--iterations", "3", "--json")
+    assert longer.returncode == 0, longer.stderr
+    final = json.loads(longer.stdout)["final"]  # NaN would make this invalid JSON
+    assert final["iteration"] == 3 and final["eval_success_length"] is None
+    meta = json.loads((run / "meta.json").read_text())
+    assert meta["resumes"][0]["from_iteration"] == 2
+    assert [r["iteration"] for r in read_rows(run)] == ["1", "2", "3"]
+
+
+def test_render_draws_a_run_snapshot(sprl, tmp_path):
+    run = tmp_path / "run"
+    assert sprl("train", "--iterations", "1", "--out", str(run), *SMALL).returncode == 0
+    png = tmp_path / "contexts.png"
+    res = sprl(
+        "render",
+        "point_mass",
+        "--out",
+        str(png),
+        "--contexts",
+        str(run / "snapshots" / "iter_00001.npz"),
+    )
+    assert res.returncode == 0, res.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    wrong = sprl("render", "point_mass", "--out", str(tmp_path / "w.png"), "--context", "1")
+    assert wrong.returncode == 3 and "2-D contexts" in wrong.stderr
+    assert not (tmp_path / "w.png").exists()

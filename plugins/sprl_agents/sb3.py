@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import difflib
 import inspect
+import os
 from typing import Any, ClassVar
 
 import numpy as np
@@ -77,6 +78,7 @@ class SB3Params(PluginParams):
                     f"Allowed: {', '.join(sorted(allowed))}"
                 )
             self.model_extra[key] = _check_value(self.algo, key, value)
+        build_policy_kwargs((self.model_extra or {}).get("policy_kwargs"))  # names must resolve
         return self
 
 
@@ -128,11 +130,13 @@ class SB3Agent(Agent):
         action, _ = self.model.predict(obs, deterministic=deterministic)
         return action
 
-    def save(self, path: str) -> None:
+    def save(self, path: str, include_buffers: bool = True) -> None:
         self.model.save(path)
 
     def load(self, path: str) -> None:
-        self.model.set_parameters(path, exact_match=True, device=self.ctx.device)
+        # algo.load (not set_parameters) also restores num_timesteps and the schedules'
+        # progress, so SAC does not repeat its random warm-up after a resume.
+        self.model = self.algo.load(path, env=self.env, device=self.ctx.device)
 
 
 class PPOAgent(SB3Agent):
@@ -141,6 +145,18 @@ class PPOAgent(SB3Agent):
 
     Params = PPOParams
     algo = PPO
+
+    @staticmethod
+    def validate_iteration(params: dict[str, Any], steps_per_iteration: int, n_envs: int) -> None:
+        """An explicit n_steps must make one rollout of exactly steps_per_iteration steps."""
+        n_steps = params.get("n_steps")
+        if n_steps is not None and n_steps * n_envs != steps_per_iteration:
+            raise ValueError(
+                f"agent.n_steps={n_steps} x train.n_envs={n_envs} = {n_steps * n_envs} env "
+                f"steps per rollout, but train.steps_per_iteration={steps_per_iteration}: PPO "
+                "would then collect a different number of steps per iteration. Leave n_steps "
+                f"unset (it becomes {steps_per_iteration // n_envs}) or make them agree."
+            )
 
     def constructor_kwargs(self, params: SB3Params, ctx: AgentContext) -> dict[str, Any]:
         kwargs = super().constructor_kwargs(params, ctx)
@@ -164,6 +180,13 @@ class SACAgent(SB3Agent):
     Params = SACParams
     algo = SAC
 
+    def constructor_kwargs(self, params: SB3Params, ctx: AgentContext) -> dict[str, Any]:
+        kwargs = super().constructor_kwargs(params, ctx)
+        # SB3 counts train_freq in vectorised steps (n_envs transitions each); n_envs gradient
+        # steps per update keep the replay ratio of the single-env algorithm.
+        kwargs.setdefault("gradient_steps", ctx.n_envs)
+        return kwargs
+
     def value(self, obs: np.ndarray) -> np.ndarray:
         policy = self.model.policy
         with torch.no_grad():
@@ -172,10 +195,13 @@ class SACAgent(SB3Agent):
             q = torch.cat(policy.critic(t, act), dim=1)
             return q.min(dim=1).values.cpu().numpy()
 
-    def save(self, path: str) -> None:
+    def save(self, path: str, include_buffers: bool = True) -> None:
         super().save(path)
-        self.model.save_replay_buffer(path + ".replay.pkl")
+        if include_buffers:  # checkpoints need the buffer to resume; a final model does not
+            self.model.save_replay_buffer(path + ".replay.pkl")
 
     def load(self, path: str) -> None:
         super().load(path)
-        self.model.load_replay_buffer(path + ".replay.pkl")
+        buffer = path + ".replay.pkl"
+        if os.path.exists(buffer):
+            self.model.load_replay_buffer(buffer)

@@ -430,8 +430,9 @@ class PickAndPlacePlugin(EnvPlugin):
         arch = {"net_arch": [128, 128, 128], "activation_fn": "tanh"}
         if agent == "sac":
             return {
+                # One gradient step per 5 env steps (the paper): sprl's SAC defaults
+                # gradient_steps to n_envs, since SB3 counts train_freq in vectorised steps.
                 "train_freq": 5,
-                "gradient_steps": 1,
                 "batch_size": 512,
                 "buffer_size": 100_000,
                 "learning_rate": 3e-4,
