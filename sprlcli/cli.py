@@ -410,7 +410,9 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(EXIT_INTERRUPTED)
     except SprlError as exc:
         if _STATE["debug"]:
-            raise
+            import traceback
+
+            traceback.print_exc()
         err.print(Text.assemble(("error: ", "bold red"), exc.message), soft_wrap=True)
         sys.exit(exc.exit_code)
     except Exception as exc:

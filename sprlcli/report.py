@@ -47,7 +47,13 @@ def final_value(rows: list[dict[str, str]], metric: str, last: int) -> float | N
     for row in rows:
         raw = row.get(metric, "")
         if raw not in ("", None):
-            vals.append(float(raw))
+            try:
+                vals.append(float(raw))
+            except ValueError:
+                raise ValueError(
+                    f"metric {metric} at iteration {row.get('iteration', '?')} is not a number "
+                    f"({raw!r})"
+                ) from None
     if not vals:
         return None
     return float(np.mean(vals[-last:]))
@@ -174,6 +180,20 @@ class Experiment:
         return prof.enforce_claims if prof else True
 
 
+def read_experiment_json(path: Path) -> dict[str, Any]:
+    """The experiment record, or a ConfigError naming the file if it is not valid JSON."""
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(
+            f"{path} cannot be read ({exc}); it is written by `sprl reproduce` and can be "
+            "recreated by running the same command again."
+        ) from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("runs", []), list):
+        raise ConfigError(f"{path} is not an experiment record (expected a mapping with 'runs').")
+    return meta
+
+
 def load_experiment(exp_dir: Path) -> Experiment:
     from sprlcli.runs import RunDir
     from sprlcli.specs import load_spec
@@ -185,7 +205,7 @@ def load_experiment(exp_dir: Path) -> Experiment:
             f"{exp_dir} is not an experiment folder (no {EXPERIMENT_FILE}); "
             "`sprl reproduce` writes one."
         )
-    meta = json.loads(meta_path.read_text())
+    meta = read_experiment_json(meta_path)
     spec = load_spec(exp_dir / SPEC_COPY)
     runs = []
     for r in meta["runs"]:
@@ -226,7 +246,7 @@ def build_report(exp: Experiment) -> dict[str, Any]:
                 "complete": sum(r.complete for r in runs),
             }
             for m in metrics:
-                vals = [final_value(r.rows, m, ev.final_last) for r in runs]
+                vals = [_run_final(r, m, ev.final_last) for r in runs]
                 vals = [v for v in vals if v is not None]
                 finals[(t, c, m)] = vals
                 mean, sem = mean_sem(vals)
@@ -267,11 +287,18 @@ def build_report(exp: Experiment) -> dict[str, Any]:
     }
 
 
+def _run_final(run, metric: str, last: int) -> float | None:
+    try:
+        return final_value(run.rows, metric, last)
+    except ValueError as exc:
+        raise ConfigError(f"{run.path / 'metrics.csv'}: {exc}.") from None
+
+
 def _finals_for(exp, finals, target, curriculum, metric, last) -> list[float]:
     if (target, curriculum, metric) in finals:
         return finals[(target, curriculum, metric)]
     runs = [r for r in exp.runs if r.target == target and r.curriculum == curriculum]
-    vals = [final_value(r.rows, metric, last) for r in runs]
+    vals = [_run_final(r, metric, last) for r in runs]
     return [v for v in vals if v is not None]
 
 

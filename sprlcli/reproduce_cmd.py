@@ -26,7 +26,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from sprlcli.errors import ConfigError, PluginError, SprlError
+from sprlcli.errors import ConfigError, PluginError, SprlError, UsageError
 
 # Tables keep their columns when piped (rich would otherwise assume 80 columns).
 out = Console(width=None if sys.stdout.isatty() else 140)
@@ -135,14 +135,14 @@ def plan(
 
 
 def _write_experiment(p: dict[str, Any]) -> None:
-    from sprlcli.report import EXPERIMENT_FILE, SPEC_COPY
+    from sprlcli.report import EXPERIMENT_FILE, SPEC_COPY, read_experiment_json
     from sprlcli.runs import atomic_write_text
     from sprlcli.specs import spec_digest
 
     exp: Path = p["exp"]
     exp.mkdir(parents=True, exist_ok=True)
     meta_path = exp / EXPERIMENT_FILE
-    old = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    old = read_experiment_json(meta_path) if meta_path.exists() else {}
     if old and (old.get("spec") != p["spec"].name or old.get("profile") != p["profile"]):
         raise ConfigError(
             f"{exp} holds experiment '{old.get('spec')}' profile '{old.get('profile')}', not "
@@ -336,7 +336,7 @@ def reproduce(
     from sprlcli import report as rep
 
     if launcher not in ("local", "ray"):
-        raise ConfigError(f"--launcher '{launcher}': allowed: local, ray.")
+        raise UsageError(f"--launcher '{launcher}': allowed: local, ray.")
     p = plan(name_or_file, profile, seeds, only, out_dir, skip_missing)
     for it in p["items"]:
         if it["state"] == "missing":
@@ -421,7 +421,7 @@ def report(
     from sprlcli import report as rep
 
     if format_ not in ("table", "md", "csv"):
-        raise ConfigError(f"--format '{format_}': allowed: table, md, csv.")
+        raise UsageError(f"--format '{format_}': allowed: table, md, csv.")
     exp = rep.load_experiment(exp_dir)
     result = rep.build_report(exp)
     rep.write_outputs(exp, result, plots=plots)

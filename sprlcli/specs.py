@@ -116,6 +116,22 @@ class ProfileSpec(_Strict):
     _seeds = field_validator("seeds", mode="before")(_seed_list)
 
 
+# The metric names sprlcli.evaluation reports (EvalResult.metrics) and the training rows carry.
+EVAL_METRICS = (
+    "discounted_return",
+    "return",
+    "success_rate",
+    "length",
+    "success_length",
+    "episodes",
+    "mastered",
+)
+METRIC_COLUMN = (
+    rf"(eval_([A-Za-z0-9_]+_)?({'|'.join(EVAL_METRICS)})"
+    rf"|train_({'|'.join(EVAL_METRICS)})|cur_[A-Za-z0-9_]+)"
+)
+
+
 class EvaluationSpec(_Strict):
     metric: str = Field(description="metrics.csv column compared (e.g. eval_discounted_return)")
     final_last: int = Field(
@@ -130,9 +146,10 @@ class EvaluationSpec(_Strict):
     @classmethod
     def _column(cls, v: Any) -> Any:
         for m in [v] if isinstance(v, str) else v:
-            if not re.fullmatch(r"(eval|train|cur)_[A-Za-z0-9_]+", m):
+            if not re.fullmatch(METRIC_COLUMN, m):
                 raise ValueError(
-                    f"'{m}' is not a metrics.csv column name (eval_*, train_* or cur_*)"
+                    f"'{m}' is not a metrics.csv column: eval_[TARGET_]METRIC or train_METRIC "
+                    f"with METRIC one of {', '.join(EVAL_METRICS)}, or a curriculum's cur_*"
                 )
         return v
 
@@ -173,6 +190,14 @@ class ClaimSpec(_Strict):
     value: float | None = None
     tol: float | None = Field(None, ge=0)
     metric: str | None = Field(None, description="None: the evaluation metric")
+
+    @field_validator("metric")
+    @classmethod
+    def _metric_column(cls, v: str | None) -> str | None:
+        if v is not None and not re.fullmatch(METRIC_COLUMN, v):
+            raise ValueError(f"'{v}' is not a metrics.csv column (see evaluation.metric)")
+        return v
+
     targets: list[str] | None = Field(None, description="None: every target of the spec")
     test: ClaimTest | None = None
     alpha: float = Field(0.05, gt=0, lt=1)
