@@ -1,6 +1,6 @@
 """Benchmark of the OT toolkit (sprlcli.ot): Monge-map latency and barycenter scaling.
 
-Run: /work/venv/bin/python benchmarks/ot.py [--sizes 1000 10000] [--threads 2] [--quick]
+Run: /work/venv/bin/python benchmarks/ot_toolkit.py [--sizes 1000 10000] [--threads 2] [--quick]
 
 1. One Monge map at 500 particles in 2-D (the size WB-SPRL / CURROT use every iteration),
    per backend, median of repeats (target: at most 0.05 s).
