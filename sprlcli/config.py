@@ -203,11 +203,11 @@ def validate_params(kind: str, name: str, cls: type, params: dict, where: str) -
     return dumped
 
 
-def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(base)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
+            out[k] = deep_merge(out[k], v)
         else:
             out[k] = copy.deepcopy(v)
     return out
@@ -252,10 +252,10 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
         )
     agent_name = cfg.agent.name or env_cls.default_agent
     agent_cls = registry.load("agents", agent_name)
-    agent_params = _deep_merge(env.agent_defaults(agent_name), cfg.agent.params)
+    agent_params = deep_merge(env.agent_defaults(agent_name), cfg.agent.params)
     agent_params = validate_params("agents", agent_name, agent_cls, agent_params, where)
     cur_cls = registry.load("curricula", cfg.curriculum.name)
-    cur_params = _deep_merge(env.curriculum_defaults(cfg.curriculum.name), cfg.curriculum.params)
+    cur_params = deep_merge(env.curriculum_defaults(cfg.curriculum.name), cfg.curriculum.params)
     cur_params = validate_params("curricula", cfg.curriculum.name, cur_cls, cur_params, where)
     n_step = cfg.train.steps_per_iteration or env_cls.n_step
     train = cfg.train.model_copy(

@@ -14,7 +14,6 @@ separated), then in a ``reproductions`` folder of the current directory.
 
 from __future__ import annotations
 
-import copy
 import difflib
 import hashlib
 import os
@@ -25,7 +24,7 @@ from typing import Any, Literal, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from sprlcli.config import RunConfig, load_yaml
+from sprlcli.config import RunConfig, deep_merge, load_yaml
 from sprlcli.errors import ConfigError
 
 REPRODUCTIONS_ENV = "SPRL_REPRODUCTIONS"
@@ -482,16 +481,6 @@ def parse_only(text: str, spec: Spec, profile: str) -> list[str]:
     return names
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
 def profile_of(spec: Spec, profile: str) -> ProfileSpec:
     if profile not in spec.profiles:
         raise ConfigError(
@@ -528,13 +517,13 @@ def expand(
             )
     targets = prof.targets or [t.name for t in spec.targets]
     seed_list = seeds if seeds is not None else (prof.seeds or spec.seeds)
-    agent_params = _merge(spec.agent.params, prof.agent_params)
+    agent_params = deep_merge(spec.agent.params, prof.agent_params)
     runs = []
     for tname in targets:
         t = spec.target(tname)
-        env_params = _merge(spec.env.params, t.env_params)
+        env_params = deep_merge(spec.env.params, t.env_params)
         for cname in curricula:
-            cparams = _merge(spec.curricula[cname], prof.curriculum_params.get(cname, {}))
+            cparams = deep_merge(spec.curricula[cname], prof.curriculum_params.get(cname, {}))
             for seed in seed_list:
                 cfg = RunConfig.model_validate(
                     {
