@@ -384,6 +384,10 @@ class Curriculum(abc.ABC):
         ``contexts`` the context slot i was playing during this step.
         """
 
+    def episodes_abandoned(self) -> None:  # noqa: B027 - optional hook
+        """Every env slot was just reset without finishing its episode (the start of training
+        and after a resume): forget per-slot state of episodes in flight."""
+
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
         """Update p_k; returns what decided the update (logged to ``updates.jsonl``)."""
         return {}

@@ -111,7 +111,14 @@ class Session:
 
         hook = curriculum.observe_transitions if cur_cls.needs_transitions else None
         batch = env.make_batch(t.n_envs, streams.env)
-        vec = CurriculumVecEnv(batch, source, env.gamma, env.horizon, transition_hook=hook)
+        vec = CurriculumVecEnv(
+            batch,
+            source,
+            env.gamma,
+            env.horizon,
+            transition_hook=hook,
+            reset_hook=curriculum.episodes_abandoned,
+        )
         agent_ctx = AgentContext(
             seed=streams.agent,
             gamma=env.gamma,

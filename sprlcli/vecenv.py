@@ -31,6 +31,7 @@ class CurriculumVecEnv(VecEnv):
         gamma: float,
         horizon: int,
         transition_hook: TransitionHook | None = None,
+        reset_hook: Callable[[], None] | None = None,
     ) -> None:
         super().__init__(batch.num_envs, batch.observation_space, batch.action_space)
         self.batch = batch
@@ -38,6 +39,7 @@ class CurriculumVecEnv(VecEnv):
         self.gamma = gamma
         self.horizon = horizon
         self.transition_hook = transition_hook
+        self.reset_hook = reset_hook  # told when every slot's episode is dropped by reset()
         n = batch.num_envs
         self.contexts = np.zeros((n, 0))
         self._ret = np.zeros(n)
@@ -55,6 +57,8 @@ class CurriculumVecEnv(VecEnv):
     # -- VecEnv API ---------------------------------------------------------------------------
 
     def reset(self) -> np.ndarray:
+        if self.reset_hook is not None:
+            self.reset_hook()
         self._obs = self._obs.copy()  # an earlier caller may still hold the old array
         self._reset_slots(np.arange(self.num_envs))
         return self._obs

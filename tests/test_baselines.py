@@ -401,3 +401,66 @@ def test_plr_bootstraps_only_at_the_time_limit():
     adv_term = advantages(np.array([1.95, 1.95, 1.95, 1.95, 1.0]))
     assert score({"horizon": 5}) == pytest.approx(adv_trunc.mean())
     assert score({}) == pytest.approx(adv_term.mean())
+
+
+# --------------------------------------------------------------------------- review fixes
+
+
+def test_plr_replays_on_a_finite_support_smaller_than_its_buffer():
+    support = np.linspace(0.0, 1.0, 11)[:, None]
+    space = ContextSpace(np.array([0.0]), np.array([1.0]), ("c",), support=support)
+    ctx = CurriculumContext(
+        space=space,
+        target=Uniform([0.0], [1.0]),
+        initial=lambda family: Uniform([0.0], [1.0]),
+        rng=np.random.default_rng(0),
+        gamma=0.95,
+        value_fn=lambda obs: np.zeros(len(obs)),
+    )
+    cur = PLR(PLR.Params(), ctx)  # buffer_size 100 > 11 distinct levels
+    contexts = cur.sample(4)
+    for t in range(400):
+        obs = np.concatenate([contexts, np.full((4, 1), t % 5)], axis=1)
+        done = np.full(4, t % 5 == 4)
+        cur.observe_transitions(obs, np.zeros((4, 1)), contexts[:, 0], obs, done, contexts.copy())
+        if done.any():
+            contexts = cur.sample(4)
+    info = cur.update(episodes(np.zeros((0, 1)), np.zeros(0)))
+    assert info["buffer"] == 11 and info["replaying"] and info["replayed"] > 0
+
+
+def test_plr_forgets_episodes_cut_off_by_a_reset():
+    vf = lambda o: np.zeros(len(o))  # noqa: E731
+    cur = PLR(PLR.Params(lam=1.0), make_ctx(0, value_fn=vf))
+    c = np.array([[1.0, 2.0]])
+    for t in range(6):  # an episode in flight when the loop resets every slot
+        cur.observe_transitions(np.array([[1.0, 2.0, t]]), np.zeros((1, 2)), np.ones(1),
+                                np.array([[1.0, 2.0, t + 1]]), np.array([False]), c)  # fmt: skip
+    cur.episodes_abandoned()
+    for t in range(3):  # a fresh 3-step episode with reward 1 per step, V = 0
+        done = np.array([t == 2])
+        cur.observe_transitions(np.array([[1.0, 2.0, t]]), np.zeros((1, 2)), np.ones(1),
+                                np.array([[1.0, 2.0, t + 1]]), done, c)  # fmt: skip
+    adv = [sum(0.95**k for k in range(3 - t)) for t in range(3)]  # terminal at step 3
+    assert float(cur.scores[-1]) == pytest.approx(np.mean(adv))
+
+
+def test_acl_weights_by_the_policy_the_batch_was_sampled_with(monkeypatch):
+    import sprl_curricula.acl as acl_mod
+
+    cur = ACL(ACL.Params(grid=4), make_ctx(0))
+    c = cur.sample(40)
+    step(cur, c, np.zeros(40))  # first plays: no progress yet
+    seen = []
+    real = acl_mod.exp3s_update
+
+    def spy(w, arm, reward, pi, *args):
+        seen.append(np.array(pi, copy=True))
+        return real(w, arm, reward, pi, *args)
+
+    monkeypatch.setattr(acl_mod, "exp3s_update", spy)
+    pi_before = cur.policy()
+    step(cur, c, np.random.default_rng(1).uniform(0, 5, 40))
+    assert len(seen) > 1
+    for pi in seen:
+        np.testing.assert_array_equal(pi, pi_before)

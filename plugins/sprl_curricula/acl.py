@@ -122,6 +122,9 @@ class ACL(Curriculum):
             return
         values = episode_values(batch, self.params.value)
         arms = cell_of(np.asarray(batch.contexts, dtype=float), self.centers)
+        # Exp3.S divides by the probability the arm was sampled with: the whole batch was
+        # drawn under the weights as they stood before this call.
+        pi_sampled = self.policy()
         for arm, v in zip(arms, values, strict=True):
             self.n_plays[arm] += 1
             last = self.last_value[arm]
@@ -134,9 +137,8 @@ class ACL(Curriculum):
             reward = normalise_min_max(alp, self.r_min, self.r_max)
             self.t += 1
             alpha = self.params.alpha if self.params.alpha is not None else 1.0 / self.t
-            # pi at update time: the batch was sampled under (nearly) the same weights.
             self.w = exp3s_update(
-                self.w, int(arm), reward, self.policy(), self.params.eta, alpha, self.params.beta
+                self.w, int(arm), reward, pi_sampled, self.params.eta, alpha, self.params.beta
             )
             self._log.append(alp)
 

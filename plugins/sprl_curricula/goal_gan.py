@@ -4,9 +4,10 @@ Each generated goal (context) is played ``rollouts_per_goal`` times; it is label
 (a goal of intermediate difficulty, GOID) when its success rate lies in [R_min, R_max] =
 [0.25, 0.75]. After n_rollout labelled goals a least-squares GAN is trained: the
 discriminator D regresses good goals to b = 1 and bad and generated goals to a = -1, the
-generator G pushes D(G(z)) to c = 0. Goals are G(z) + N(0, (delta_noise * range)^2); with
-probability p_success a goal is instead replayed (with the same noise) from the buffer of
-goals already mastered (success rate above R_max). Before any data the GAN is pretrained to
+generator G pushes D(G(z)) to c = 1 (Florensa et al. use c = 0; docs/baselines.md says why).
+Goals are G(z) + N(0, (delta_noise * range)^2); with probability p_success a goal is instead
+replayed (with the same noise) from the buffer of goals already mastered (success rate above
+R_max). Before any data the GAN is pretrained to
 generate the initial context distribution.
 """
 
@@ -312,6 +313,11 @@ class GoalGAN(Curriculum):
             log=list(self._log),
         )
         return state
+
+    def episodes_abandoned(self) -> None:
+        """The loop reset every slot: goals waiting for a rollout that was cut off are dropped
+        rather than kept waiting forever."""
+        self.pending.clear()
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)

@@ -112,7 +112,10 @@ class PLR(Curriculum):
     @property
     def _min_fill(self) -> int:
         p = self.params
-        return min(p.buffer_size, p.min_fill if p.min_fill is not None else p.buffer_size)
+        fill = min(p.buffer_size, p.min_fill if p.min_fill is not None else p.buffer_size)
+        support = self.ctx.space.support
+        # A finite support has only so many distinct levels (pick-and-place: 51).
+        return fill if support is None else min(fill, len(support))
 
     def _replay_ready(self) -> bool:
         return len(self.levels) >= self._min_fill
@@ -258,6 +261,12 @@ class PLR(Curriculum):
             scored=list(self._scored),
         )
         return state
+
+    def episodes_abandoned(self) -> None:
+        """The loop reset every slot: the steps of episodes in flight belong to no episode."""
+        self._obs_steps, self._rew_steps = [], []
+        self._base = self._now
+        self._start = None
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)

@@ -279,6 +279,10 @@ class VDS(Curriculum):
         )
         return state
 
+    def episodes_abandoned(self) -> None:
+        """The loop reset every slot: restart the per-slot step counters."""
+        self._steps = None
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
         self._pending = [tuple(np.array(a) for a in step) for step in state["pending"]]
