@@ -15,54 +15,15 @@ from sprl_curricula.currot import (
     feasible_extent,
     update_success_buffer,
 )
+from synthetic import DELTA, EPS, MU1, MU2, SPACE, episodes, j_const, make_ctx, run
 
-from sprlcli.api import CurriculumContext, EpisodeBatch
-from sprlcli.contexts import Atoms, ContextSpace, Empirical, Gaussian, GaussianMixture, Uniform
-
-SPACE = ContextSpace(low=[-4.0, 0.5], high=[4.0, 8.0], names=("gate_position", "gate_width"))
-MODES = np.array([[-3.0, 0.5], [3.0, 0.5]])
-MU1 = GaussianMixture([0.5, 0.5], [Gaussian(m, 1e-4 * np.eye(2)) for m in MODES])
-MU2 = Atoms(MODES)
-DELTA, EPS = 4.0, 0.25
-
-
-def j_const(c: np.ndarray) -> np.ndarray:
-    return np.full(len(c), 10.0)
+from sprlcli.api import CurriculumContext
+from sprlcli.contexts import Atoms, ContextSpace, Empirical
 
 
 def j_wide_gates(c: np.ndarray) -> np.ndarray:
     """Solved (J -> 10) for gates wider than 3, failed (J -> 0) below: a learnable region."""
     return 10.0 / (1.0 + np.exp(-(c[:, 1] - 3.0) / 0.4))
-
-
-def make_ctx(target, seed: int) -> CurriculumContext:
-    return CurriculumContext(
-        space=SPACE,
-        target=target,
-        initial=lambda family: Uniform(SPACE.low, SPACE.high),
-        rng=np.random.default_rng(seed),
-        gamma=0.95,
-    )
-
-
-def episodes(contexts: np.ndarray, j) -> EpisodeBatch:
-    v = j(contexts)
-    return EpisodeBatch(
-        contexts=contexts,
-        discounted_returns=v,
-        returns=v,
-        successes=v >= DELTA,
-        lengths=np.full(len(contexts), 100),
-    )
-
-
-def run(cur: CURROT, j, iterations: int, n_episodes: int = 40) -> list[dict]:
-    infos = []
-    for _ in range(iterations):
-        batch = episodes(cur.sample(n_episodes), j)
-        cur.observe(batch)
-        infos.append(cur.update(batch))
-    return infos
 
 
 def small(**kw) -> CURROTParams:
