@@ -12,6 +12,9 @@ Run: /work/venv/bin/python benchmarks/ot_toolkit.py [--sizes 1000 10000] [--thre
    that 1-D answer, as a fraction of the spread (worst coordinate), which also contains the
    small sampling error of a 2-D empirical measure being only approximately a product.
    A case running past ``--limit`` seconds is stopped and reported as such.
+3. ``--largest``: per backend, the sizes of a ladder (1k, 2k, 5k, 10k, 20k, 50k, 100k) in
+   turn until one misses the 10,000-particle target (15 s or 2 GiB peak RSS); the last size
+   that met it is "the largest size that fits".
 """
 
 from __future__ import annotations
@@ -68,16 +71,16 @@ def run_case(n: int, backend: str, threads: int) -> dict:
         if backend == "sinkhorn/multiscale":
             if not sot.keops_available():
                 return {"skipped": "pykeops not installed"}
-            sot.TENSORIZED_MAX_PAIRS = 0
+            sot.TENSORIZED_MAX_PAIRS = sot.MULTISCALE_MIN_PAIRS = 0
         else:
-            sot.TENSORIZED_MAX_PAIRS = 10**18
+            sot.TENSORIZED_MAX_PAIRS = sot.MULTISCALE_MIN_PAIRS = 10**18
         chosen = "sinkhorn"
     else:
         chosen = "exact"
-    if backend == "sinkhorn/multiscale":
-        # Compile KeOps' kernels once, outside the timing (they are cached on disk).
-        small_a, small_b = make_sets(200, seed=1)
-        sot.barycenter([small_a, small_b], w, backend=chosen)
+    # Imports (POT, GeomLoss) and KeOps' kernel compilation (cached on disk) stay outside the
+    # timing: a small barycenter first.
+    small_a, small_b = make_sets(200, seed=1)
+    sot.barycenter([small_a, small_b], w, backend=chosen)
     start = time.perf_counter()
     res = sot.barycenter([a, b], w, backend=chosen)
     seconds = time.perf_counter() - start
@@ -135,6 +138,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
     ap.add_argument("--limit", type=float, default=300.0, help="seconds before a case is stopped")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--largest", action="store_true", help="find the largest size that fits")
+    ap.add_argument("--fit-seconds", type=float, default=15.0)
+    ap.add_argument("--fit-mib", type=float, default=2048.0)
     ap.add_argument("--child", nargs=2, metavar=("N", "BACKEND"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -142,6 +148,9 @@ def main() -> None:
         return
 
     print(f"load average at start: {os.getloadavg()}; torch threads: {args.threads}")
+    if args.largest:
+        largest(args)
+        return
     print(f"\n## One Monge map, 500 particles, 2-D (median of {args.repeats})")
     for name, sec in monge_latency(args.repeats, args.threads):
         print(f"  {name:22s} {sec:8.4f} s")
@@ -160,6 +169,30 @@ def main() -> None:
             else:
                 why = r.get("skipped") or r.get("failed") or f"stopped after {r['timeout']:.0f} s"
                 print(f"  {n:7d}  {backend:22s} {why}", flush=True)
+
+
+def largest(args: argparse.Namespace) -> None:
+    ladder = [1000, 2000, 5000, 10000, 20000, 50000, 100000]
+    print(f"\n## Largest size within {args.fit_seconds:.0f} s and {args.fit_mib:.0f} MiB")
+    for backend in args.backends:
+        fits = None
+        for n in ladder:
+            # A case twice over the time target cannot fit; do not wait for it.
+            r = spawn(n, backend, args.threads, 2 * args.fit_seconds)
+            if "seconds" not in r:
+                why = r.get("skipped") or r.get("failed") or f"stopped after {r['timeout']:.0f} s"
+                print(f"  {n:7d}  {backend:22s} {why}", flush=True)
+                break
+            ok = r["seconds"] <= args.fit_seconds and r["peak_rss_mib"] <= args.fit_mib
+            print(
+                f"  {n:7d}  {r['backend']:22s} {r['seconds']:9.2f} s {r['peak_rss_mib']:7.0f} MiB "
+                f"err {r['error']:.2e} {'fits' if ok else 'over'}",
+                flush=True,
+            )
+            if not ok:
+                break
+            fits = n
+        print(f"  largest that fits for {backend}: {fits}", flush=True)
 
 
 if __name__ == "__main__":

@@ -38,8 +38,18 @@ BACKENDS = ("auto", "exact", "sinkhorn")
 EXACT_MAX_PAIRS = 3000 * 3000
 # GeomLoss' dense backend holds a few N x M float32 matrices; beyond this use KeOps if present.
 TENSORIZED_MAX_PAIRS = 5000 * 5000
+# In d <= 3 KeOps' multiscale backend is already 4x faster than the dense one at 1000 x 1000
+# (0.3 s against 1.2 s for a barycenter, benchmarks/results/ot.md).
+MULTISCALE_MIN_PAIRS = 1000 * 1000
 # A source particle with less mass than this has no defined image; it stays where it is.
 _MIN_MASS = 1e-300
+# KeOps' multiscale Sinkhorn runs coarse iterations on grid cells of side ``cluster_scale`` and
+# fine ones on the particles near each cell. It was fastest with about sqrt(N) / 20 particles
+# per occupied cell of the sparser set (measured optimum 3 to 5 at N = 10k, ~8 at 40k, on 2-D
+# sets from three distributions, benchmarks/results/ot.md), i.e. ~20 sqrt(N) cells; GeomLoss'
+# default (about 2000 cells over the bounding box) was 2 to 4x slower whenever the sets do not
+# fill their common bounding box.
+CELLS_PER_SQRT_N = 20.0
 
 
 @dataclass(frozen=True)
@@ -93,7 +103,8 @@ def resolve_backend(n: int, m: int, d: int, backend: str = "auto") -> str:
         backend = "sinkhorn" if cuda or n * m > EXACT_MAX_PAIRS else "exact"
     if backend == "exact":
         return "exact"
-    if n * m <= TENSORIZED_MAX_PAIRS or not keops_available():
+    dense_max = MULTISCALE_MIN_PAIRS if d <= 3 else TENSORIZED_MAX_PAIRS
+    if n * m < dense_max or not keops_available():
         sub = "tensorized"
     else:
         sub = "multiscale" if d <= 3 else "online"
@@ -152,6 +163,35 @@ def _exact(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[
     return _barycentric_projection(plan @ y, plan.sum(axis=1), x), float(np.sum(plan * cost))
 
 
+def _cell_count(x: np.ndarray, lo: np.ndarray, side: float) -> int:
+    cells = np.floor((x - lo) / side).astype(np.int64)
+    # One int64 key per cell (row-major over the grid) makes the count a 1-D unique.
+    key = np.zeros(len(x), dtype=np.int64)
+    for j in range(x.shape[1]):
+        key = key * (int(cells[:, j].max()) + 1) + cells[:, j]
+    return len(np.unique(key))
+
+
+def multiscale_cluster_scale(x: np.ndarray, y: np.ndarray) -> float:
+    """The grid side for GeomLoss' multiscale backend (its ``cluster_scale``).
+
+    Scans sides ``span * 2**(-k/4)`` down from the common bounding box's longest edge and
+    returns the first at which the sparser of ``x`` and ``y`` has at most
+    ``max(2, sqrt(N) / CELLS_PER_SQRT_N)`` particles per occupied cell.
+    """
+    both = np.concatenate([x, y])
+    lo = both.min(axis=0)
+    span = float(np.max(both.max(axis=0) - lo)) or 1.0
+    target = max(2.0, np.sqrt(min(len(x), len(y))) / CELLS_PER_SQRT_N)
+    side = span
+    for k in range(128):
+        side = span * 2.0 ** (-k / 4)
+        per_cell = min(len(x) / _cell_count(x, lo, side), len(y) / _cell_count(y, lo, side))
+        if per_cell <= target:
+            break
+    return side
+
+
 def _sinkhorn(
     x: np.ndarray,
     y: np.ndarray,
@@ -176,8 +216,11 @@ def _sinkhorn(
     xt = torch.tensor(x - shift, **kw).contiguous().requires_grad_(True)
     yt = torch.tensor(y - shift, **kw).contiguous()
     at, bt = torch.tensor(a, **kw), torch.tensor(b, **kw)
+    extra = {}
+    if geom_backend == "multiscale":
+        extra["cluster_scale"] = multiscale_cluster_scale(x, y)
     loss_fn = SamplesLoss(
-        "sinkhorn", p=2, blur=blur, scaling=scaling, debias=debias, backend=geom_backend
+        "sinkhorn", p=2, blur=blur, scaling=scaling, debias=debias, backend=geom_backend, **extra
     )
     loss = loss_fn(at, xt, bt, yt)
     (grad,) = torch.autograd.grad(loss, [xt])

@@ -251,3 +251,42 @@ def test_resolve_backend_auto_and_errors():
         sot.barycenter([np.zeros((3, 1)), np.zeros((3, 2))], [0.5, 0.5])
     with pytest.raises(ValueError):
         sot.barycenter([np.zeros((3, 1)), np.ones((3, 1))], [0.5, 0.6])
+
+
+def test_multiscale_cluster_scale_targets_particles_per_cell():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(10_000, 2))
+    y = rng.uniform(-6.0, 6.0, size=(10_000, 2))  # the sparser set decides
+    side = sot.multiscale_cluster_scale(x, y)
+    target = np.sqrt(10_000) / sot.CELLS_PER_SQRT_N
+    both = np.concatenate([x, y])
+    lo = both.min(axis=0)
+
+    def per_cell(s: float) -> float:
+        cells = {len(np.unique(np.floor((p - lo) / s), axis=0)) for p in (x, y)}
+        return 10_000 / max(cells)
+
+    assert per_cell(side) <= target < per_cell(side * 2**0.25)
+    # Denser data gets finer cells; translating it changes nothing.
+    assert sot.multiscale_cluster_scale(0.5 * x, 0.5 * y) == pytest.approx(0.5 * side)
+    assert sot.multiscale_cluster_scale(x + 100.0, y + 100.0) == pytest.approx(side)
+
+
+@pytest.mark.skipif(not sot.keops_available(), reason="pykeops (the keops extra) not installed")
+def test_multiscale_barycenter_matches_the_1d_answer(monkeypatch):
+    """KeOps multiscale (what large sets use) at the cluster scale chosen here is accurate."""
+    monkeypatch.setattr(sot, "MULTISCALE_MIN_PAIRS", 0)
+    rng = np.random.default_rng(2)
+    n = 4000
+    a = np.column_stack([rng.normal(0.0, 1.0, n), rng.uniform(-1.0, 1.0, n)])
+    b = np.column_stack([rng.exponential(1.0, n) + 3.0, rng.normal(2.0, 0.5, n)])
+    w = np.array([0.3, 0.7])
+    res = sot.barycenter([a, b], w, backend="sinkhorn")
+    assert res.backend.split("@")[0] == "sinkhorn/multiscale"
+    q = (np.arange(n) + 0.5) / n
+    for j in range(2):
+        truth = w[0] * np.quantile(a[:, j], q, method="inverted_cdf") + w[1] * np.quantile(
+            b[:, j], q, method="inverted_cdf"
+        )
+        err = np.abs(np.sort(res.particles[:, j]) - truth).mean()
+        assert err < 0.01 * (truth.max() - truth.min())
