@@ -23,6 +23,7 @@ from sprlcli.errors import (
     Interrupted,
     PluginError,
     SprlError,
+    TrainingDiverged,
     UsageError,
 )
 
@@ -157,6 +158,12 @@ def train(
         raise Interrupted(
             f"interrupted; {run.path} keeps its last checkpoint (iteration {done} of "
             f"{cfg.train.iterations}). Continue with `sprl train --resume {run.path}`."
+        ) from None
+    except TrainingDiverged as exc:
+        done = session.rows[-1]["iteration"] if session.rows else 0
+        raise TrainingDiverged(
+            f"{exc.message.removesuffix(' The run keeps its last checkpoint.')} {run.path} "
+            f"keeps its checkpoint of iteration {done}."
         ) from None
     final = session.rows[-1] if session.rows else {}
     if json_out:

@@ -17,6 +17,10 @@ class SprlError(Exception):
         self.message = message
 
 
+class TrainingDiverged(SprlError):
+    """The agent produced NaN or inf (exit 1); the run's last checkpoint stands."""
+
+
 class UsageError(SprlError):
     """Wrong command-line usage (exit 2)."""
 

@@ -14,6 +14,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
 from sprlcli.api import BatchEnv, EpisodeBatch, EpisodeRecord
+from sprlcli.errors import TrainingDiverged
 
 ContextSource = Callable[[int], np.ndarray]
 TransitionHook = Callable[
@@ -64,7 +65,18 @@ class CurriculumVecEnv(VecEnv):
         return self._obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
+        actions = np.asarray(actions)
+        # Agents may run without torch's distribution checks (sprl_agents.sb3), so a diverged
+        # policy is caught here, before NaN reaches the env and the episode records.
+        if not np.isfinite(actions).all():
+            bad = ~np.isfinite(actions.reshape(len(actions), -1)).all(axis=1)
+            raise TrainingDiverged(
+                f"the agent sent non-finite actions (NaN or inf) to env slots "
+                f"{np.flatnonzero(bad).tolist()} after {self.total_steps} env steps: training "
+                "has diverged (a learning rate too large for this task, or NaN / inf in the "
+                "observations or rewards). The run keeps its last checkpoint."
+            )
+        self._actions = actions
 
     def step_wait(self):
         obs, rew, term, trunc, succ = self.batch.step(self._actions)

@@ -9,9 +9,11 @@ name (``tanh``, ``relu``, ``elu``, ...) rather than a Python class.
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import inspect
 import os
+from collections.abc import Iterator
 from typing import Any, ClassVar
 
 import numpy as np
@@ -91,15 +93,43 @@ class SACParams(SB3Params):
 
 
 def build_policy_kwargs(raw: dict[str, Any] | None) -> dict[str, Any]:
-    """Policy kwargs with the paper's default net and activation names resolved."""
+    """Policy kwargs with the paper's default net and activation names resolved.
+
+    With SB3's default optimizer (Adam) the fused implementation is used unless the
+    optimizer kwargs choose otherwise: the same update, one kernel for all parameters instead
+    of a Python loop over them (about 15 % of a point-mass PPO update on a CPU).
+    """
     kw = dict(DEFAULT_POLICY_KWARGS)
     kw.update(raw or {})
+    if "optimizer_class" not in kw:
+        opt = dict(kw.get("optimizer_kwargs") or {})
+        if "fused" not in opt and "foreach" not in opt:
+            opt["fused"] = True
+        kw["optimizer_kwargs"] = opt
     act = kw.get("activation_fn")
     if isinstance(act, str):
         if act not in ACTIVATIONS:
             raise ValueError(f"unknown activation_fn '{act}'; allowed: {', '.join(ACTIVATIONS)}")
         kw["activation_fn"] = ACTIVATIONS[act]
     return kw
+
+
+@contextlib.contextmanager
+def without_distribution_checks() -> Iterator[None]:
+    """torch.distributions' argument checks off, restored afterwards.
+
+    SB3 builds a fresh ``Normal`` for every rollout step and minibatch, and checking its
+    parameters and samples is about 10 % of a point-mass PPO iteration. The one failure they
+    catch, a diverged policy emitting NaN, the loop's VecEnv reports itself (non-finite
+    actions, :class:`sprlcli.errors.TrainingDiverged`).
+    """
+    dist = torch.distributions.Distribution
+    before = dist._validate_args  # no public getter
+    dist.set_default_validate_args(False)
+    try:
+        yield
+    finally:
+        dist.set_default_validate_args(before)
 
 
 class SB3Agent(Agent):
@@ -124,7 +154,8 @@ class SB3Agent(Agent):
         return kwargs
 
     def learn(self, n_steps: int, callback: Any = None) -> None:
-        self.model.learn(total_timesteps=n_steps, callback=callback, reset_num_timesteps=False)
+        with without_distribution_checks():
+            self.model.learn(total_timesteps=n_steps, callback=callback, reset_num_timesteps=False)
 
     def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         action, _ = self.model.predict(obs, deterministic=deterministic)

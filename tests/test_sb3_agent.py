@@ -1,0 +1,93 @@
+"""The SB3 adapter's speed choices keep PPO's semantics; a diverged agent is reported."""
+
+from __future__ import annotations
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from sprl_agents.sb3 import build_policy_kwargs, without_distribution_checks
+
+from sprlcli.api import BatchEnv
+from sprlcli.errors import TrainingDiverged
+from sprlcli.vecenv import CurriculumVecEnv
+
+
+def test_default_adam_is_fused_unless_the_user_chooses():
+    assert build_policy_kwargs(None)["optimizer_kwargs"] == {"fused": True}
+    assert build_policy_kwargs({"optimizer_kwargs": {"eps": 1e-5}})["optimizer_kwargs"] == {
+        "eps": 1e-5,
+        "fused": True,
+    }
+    assert build_policy_kwargs({"optimizer_kwargs": {"foreach": True}})["optimizer_kwargs"] == {
+        "foreach": True
+    }
+    other = build_policy_kwargs({"optimizer_class": torch.optim.RMSprop})
+    assert "optimizer_kwargs" not in other
+
+
+def test_fused_adam_makes_the_same_update():
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(6, 128), torch.nn.Tanh(), torch.nn.Linear(128, 2))
+    nets = [net, copy.deepcopy(net)]
+    opts = [
+        torch.optim.Adam(nets[0].parameters(), lr=3e-4),
+        torch.optim.Adam(nets[1].parameters(), lr=3e-4, fused=True),
+    ]
+    x = torch.randn(512, 6)
+    for _ in range(20):
+        for n, opt in zip(nets, opts, strict=True):
+            opt.zero_grad()
+            n(x).pow(2).mean().backward()
+            opt.step()
+    for p, q in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+
+
+def test_distribution_checks_are_off_only_inside_and_restored():
+    before = torch.distributions.Distribution._validate_args
+    with without_distribution_checks():
+        torch.distributions.Normal(torch.tensor([float("nan")]), torch.tensor([1.0]))
+    assert torch.distributions.Distribution._validate_args == before
+    with pytest.raises(RuntimeError), without_distribution_checks():
+        raise RuntimeError("boom")
+    assert torch.distributions.Distribution._validate_args == before
+
+
+class _Still(BatchEnv):
+    def __init__(self, n: int) -> None:
+        self.num_envs = n
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+    def reset(self, idx, contexts):
+        return np.zeros((len(idx), 1), dtype=np.float32)
+
+    def step(self, actions):
+        n = self.num_envs
+        z = np.zeros(n, dtype=bool)
+        return np.zeros((n, 1), dtype=np.float32), np.zeros(n), z, z, z
+
+
+def test_non_finite_actions_stop_the_loop_naming_the_slots():
+    vec = CurriculumVecEnv(_Still(4), lambda k: np.zeros((k, 1)), gamma=0.9, horizon=10)
+    vec.reset()
+    vec.step(np.zeros((4, 2)))
+    actions = np.zeros((4, 2))
+    actions[1, 0], actions[3, 1] = np.nan, np.inf
+    with pytest.raises(TrainingDiverged, match=r"slots \[1, 3\] after 4 env steps"):
+        vec.step(actions)
+
+
+def test_a_diverging_run_exits_1_in_one_paragraph_and_keeps_its_checkpoint(sprl, tmp_path):
+    out = tmp_path / "run"
+    res = sprl(
+        "train", "--env", "point_mass", "--curriculum", "random", "--iterations", "3",
+        "--steps-per-iteration", "1024", "--set", "agent.learning_rate=1e6", "--out", str(out),
+    )  # fmt: skip
+    assert res.returncode == 1
+    assert "Traceback" not in res.stderr
+    assert "non-finite actions" in res.stderr and str(out) in res.stderr
+    assert (out / "checkpoints" / "iter_00001").exists()
