@@ -54,16 +54,19 @@ def substeps(
     state = np.asarray(state, dtype=np.float64)
     pos, vel = state[:, 0::2], state[:, 1::2]  # (n, 2) each: (x, y) and (xdot, ydot)
     acc = ACTION_GAIN * np.clip(action, -10.0, 10.0) + NOISE_STD * noise  # (N_SUBSTEPS, n, 2)
+    dv = DT * acc  # the same products as DT * acc[k] in the loop, in one call
     crashed = np.zeros(len(state), dtype=bool)
     any_crashed = False
     for k in range(N_SUBSTEPS):
         # Every substep builds fresh arrays, so the caller's state is never written.
         new_pos = np.minimum(np.maximum(pos + DT * vel, -4.0), 4.0)
-        new_vel = vel + DT * acc[k]
+        new_vel = vel + dv[k]
         y0, y1 = pos[:, 1], new_pos[:, 1]
-        crosses = ((y0 >= 0) & (y1 < 0)) | ((y0 <= 0) & (y1 > 0))
-        # Fast path (most substeps): nobody crosses the wall and nobody has crashed.
-        if any_crashed or crosses.any():
+        # Fast path (most substeps): nobody has crashed and no y changes sign. y0 * y1 <= 0
+        # holds wherever the wall is crossed (and at a few more points), so it is a cheap
+        # test for whether the exact crossing rule below has anything to do.
+        if any_crashed or (y0 * y1 <= 0.0).any():
+            crosses = ((y0 >= 0) & (y1 < 0)) | ((y0 <= 0) & (y1 > 0))
             with np.errstate(divide="ignore", invalid="ignore"):
                 alpha = np.where(crosses, (0.0 - y0) / (y1 - y0), 0.0)
             x_cross = alpha * new_pos[:, 0] + (1.0 - alpha) * pos[:, 0]
@@ -82,7 +85,8 @@ def substeps(
 
 def reward_and_success(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """exp(-0.6 * |(x, y) - goal|) per point, and whether it is within 0.25 of the goal."""
-    dist = np.linalg.norm(state[:, 0::2] - GOAL, axis=1)
+    dx, dy = state[:, 0] - GOAL[0], state[:, 2] - GOAL[1]
+    dist = np.sqrt(dx * dx + dy * dy)  # what np.linalg.norm computes, without its overhead
     return np.exp(-0.6 * dist), dist < SUCCESS_RADIUS
 
 
