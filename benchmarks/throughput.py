@@ -1,8 +1,8 @@
 """Training throughput on point-mass: the plain SB3 loop, sprl's loop, and PPO's own ceiling.
 
-Run: /work/venv/bin/python benchmarks/throughput.py [--steps 40960] [--repeats 2] [--n-envs N]
-     [--ways a,b,c] [--sweep 8,16,32,64]
-     /work/venv/bin/python benchmarks/throughput.py --learning 8,32,single1 [--seeds 0,1,2]
+Run: python benchmarks/throughput.py [--steps 40960] [--repeats 2] [--n-envs N]
+     [--ways a,b,c] [--sweep 16,64] [--plain-threads 1,default]
+     python benchmarks/throughput.py --learning 16,32,single1 [--seeds 0,1,2] [--iterations 30]
 
 Every way trains the paper's point-mass PPO (4096 env steps per update, 4 epochs, 8 minibatches
 of 512, 3 x 128 tanh for policy and value, gamma .95, GAE lambda .99, entropy coefficient 0)
@@ -10,13 +10,16 @@ for ``--steps`` env steps in this one process:
 
 (a) ``plain``: what a user would write with SB3: one gymnasium ``PointMassEnv`` in a
     ``DummyVecEnv`` (n_steps = 4096), the curriculum (uniform random contexts) in a wrapper
-    that passes the context at reset and records each episode's discounted return;
+    that passes the context at reset and records each episode's discounted return; SB3's own
+    optimizer (Adam) and torch.distributions defaults;
 (b) ``sprl``: sprl's default configuration, as ``sprl train --env point_mass --curriculum
     random`` builds it (``Session.build``: ``PointMassBatch`` behind ``CurriculumVecEnv``,
-    ``train.n_envs`` envs (default ``config.default_n_envs``: 16), n_steps = 4096 // n_envs),
-    one ``run_iteration`` per 4096 steps;
-(c) ``null``: the same PPO on a ``VecEnv`` that does no work (constant observations, zero
-    reward, never done) with the same n_envs as (b): the ceiling for this PPO.
+    ``train.n_envs`` envs (default ``config.default_n_envs``: 32), n_steps = 4096 // n_envs),
+    one ``run_iteration`` per 4096 steps; the PPO agent's fused Adam and ``learn`` without
+    distribution checks;
+(c) ``null``: the same PPO (fused Adam, no distribution checks) on a ``VecEnv`` that does no
+    work (constant observations, zero reward, never done) with the same n_envs as (b): the
+    ceiling for this PPO.
 
 ``--learning`` instead trains ``--iterations`` x 4096 steps per seed and config (``8``: sprl's
 loop with ``PointMassBatch`` and 8 envs; ``single1``: the same loop over a ``GymBatchEnv`` of
@@ -24,7 +27,8 @@ one gymnasium ``PointMassEnv``) and prints the final train discounted return per
 
 torch runs single-threaded in every way (``torch.set_num_threads(1)``, which is also what
 ``sprl train`` does by default, ``train.threads = 1``): on a 2-core machine shared with other
-jobs, intra-op threads of a 128-wide MLP cost more in contention than they win. Each way is
+jobs, intra-op threads of a 128-wide MLP cost more in contention than they win
+(``--plain-threads 1,default`` adds (a) with torch's own default thread count). Each way is
 run ``--repeats`` times (fresh models, same seeds; the ways interleaved, so a burst of load
 from other jobs hits all of them) and the best repeat is reported, as env
 steps per second of wall-clock time and per second of this process's CPU time
@@ -44,7 +48,7 @@ from unittest import mock
 import gymnasium as gym
 import numpy as np
 import torch
-from sprl_agents.sb3 import build_policy_kwargs
+from sprl_agents.sb3 import build_policy_kwargs, without_distribution_checks
 from sprl_envs.point_mass import CONTEXT_HIGH, CONTEXT_LOW, GAMMA, PointMassEnv, PointMassPlugin
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
@@ -55,6 +59,7 @@ from sprlcli.training import Session
 
 STEPS_PER_UPDATE = 4096
 SEED = 0
+TORCH_DEFAULT_THREADS = torch.get_num_threads()  # before main() pins everything to 1
 
 
 def ppo_kwargs(n_envs: int) -> dict[str, Any]:
@@ -93,10 +98,13 @@ class UniformContextAtReset(gym.Wrapper):
 
 
 def plain_model() -> PPO:
+    """Plain SB3: the same hyperparameters, SB3's own optimizer and distribution defaults."""
     rng = np.random.default_rng(SEED)
     venv = DummyVecEnv([lambda: UniformContextAtReset(PointMassEnv(), rng, GAMMA)])
     venv.seed(SEED)
-    return PPO("MlpPolicy", venv, seed=SEED, device="cpu", verbose=0, **ppo_kwargs(1))
+    kw = ppo_kwargs(1)
+    kw["policy_kwargs"] = {k: v for k, v in kw["policy_kwargs"].items() if k != "optimizer_kwargs"}
+    return PPO("MlpPolicy", venv, seed=SEED, device="cpu", verbose=0, **kw)
 
 
 # --------------------------------------------------------------------------- (b) sprl
@@ -194,9 +202,13 @@ def timed(fn, steps: int) -> Rate:
     return Rate(steps / (time.perf_counter() - wall), steps / (time.process_time() - cpu))
 
 
-def run_plain(steps: int) -> Rate:
+def run_plain(steps: int, threads: int) -> Rate:
     model = plain_model()
-    return timed(lambda: model.learn(total_timesteps=steps), steps)
+    torch.set_num_threads(threads)
+    try:
+        return timed(lambda: model.learn(total_timesteps=steps), steps)
+    finally:
+        torch.set_num_threads(1)
 
 
 def run_sprl(steps: int, n_envs: int | None) -> Rate:
@@ -212,7 +224,12 @@ def run_sprl(steps: int, n_envs: int | None) -> Rate:
 
 def run_null(steps: int, n_envs: int) -> Rate:
     model = null_model(n_envs)
-    return timed(lambda: model.learn(total_timesteps=steps), steps)
+
+    def go() -> None:
+        with without_distribution_checks():  # as sprl's PPO agent learns
+            model.learn(total_timesteps=steps)
+
+    return timed(go, steps)
 
 
 def learning_levels(n_envs: int, single: bool, seed: int, iterations: int) -> list[float]:
@@ -271,6 +288,12 @@ def main() -> None:
         default="",
         help="comma list of configs (8, 32, single1, ...): learning levels instead of speed",
     )
+    ap.add_argument(
+        "--plain-threads",
+        default="1",
+        help="torch threads of (a), comma list (one (a) row each); 'default' = torch's own "
+        f"default on this machine ({TORCH_DEFAULT_THREADS}), what a plain SB3 script gets",
+    )
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--iterations", type=int, default=15)
     args = ap.parse_args()
@@ -289,7 +312,10 @@ def main() -> None:
 
     runs: dict[str, tuple[str, Callable[[], Rate]]] = {}
     if "a" in ways:
-        runs["a"] = ("(a) plain SB3, 1 env", lambda: run_plain(args.steps))
+        for i, th in enumerate(args.plain_threads.split(",")):
+            n = TORCH_DEFAULT_THREADS if th == "default" else int(th)
+            key = "a" if i == 0 else f"a{n}"
+            runs[key] = (f"({key}) plain SB3, 1 env, {n} thr", lambda n=n: run_plain(args.steps, n))
     if "b" in ways:
         runs["b"] = (f"(b) sprl default, {n_envs} envs", lambda: run_sprl(args.steps, n_envs))
     if "c" in ways:
@@ -300,7 +326,11 @@ def main() -> None:
     res = best_interleaved({k: fn for k, (_, fn) in runs.items()}, args.repeats)
     for k, (name, _) in runs.items():
         show(name, res[k])
-    for num, den in (("b", "a"), ("b", "c")):
+    for num, den in (
+        ("b", "a"),
+        *(("b", k) for k in res if k.startswith("a") and k != "a"),
+        ("b", "c"),
+    ):
         if num in res and den in res:
             print(
                 f"{num}/{den}: {res[num].wall / res[den].wall:.2f} (wall), "

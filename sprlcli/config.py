@@ -214,21 +214,23 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def default_n_envs(agent: str, n_step: int, horizon: int) -> int:
-    """The number of envs stepped together when the user gives none: 16 for PPO where it fits.
+    """The number of envs stepped together when the user gives none: 32 or 16 for PPO.
 
     PPO collects one rollout of ``n_step`` env steps per iteration whatever ``n_envs`` is
     (``n_steps = n_step // n_envs``), so more envs cut the per-step overhead of the loop (one
     policy forward and SB3's bookkeeping per vectorised step) but also cut every env's rollout
-    into shorter pieces, each ending in a bootstrapped (biased, early in training) GAE tail. 16
-    envs are used when they divide ``n_step`` exactly and leave rollouts of at least two
-    horizons (point-mass 256 >= 200 steps, maze 625 >= 400): on point-mass this learns as 8
-    envs do and is about 1.3x faster; 32 envs are faster still but learn measurably slower in
-    the first iterations (docs/performance.md). Off-policy agents (SAC) count ``train_freq`` in
-    vectorised steps, so ``n_envs`` changes their replay ratio: they keep 8, as does any PPO
+    into shorter pieces, each ending in a bootstrapped (biased, early in training) GAE tail.
+    The largest of 32 and 16 that divides ``n_step`` and leaves every env a rollout of at least
+    one horizon is used (point-mass: 32, 128 >= 100 steps; maze: 16, 625 >= 200): over 12 seeds
+    x 30 point-mass iterations, 16 and 32 envs learn alike within seed noise while 64 (rollouts
+    of 64 < 100 steps) lags (docs/performance.md). Off-policy agents (SAC) count ``train_freq``
+    in vectorised steps, so ``n_envs`` changes their replay ratio: they keep 8, as does any PPO
     run whose ``n_step`` the rule does not fit.
     """
-    if agent == "ppo" and n_step % 16 == 0 and n_step // 16 >= 2 * horizon:
-        return 16
+    if agent == "ppo":
+        for n in (32, 16):
+            if n_step % n == 0 and n_step // n >= horizon:
+                return n
     return 8
 
 

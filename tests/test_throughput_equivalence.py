@@ -227,16 +227,18 @@ def test_batched_env_learns_to_the_same_level_as_single_envs(monkeypatch):
     assert abs(level_b - level_s) < 0.6
 
 
-def test_default_n_envs_is_16_for_ppo_only_where_rollouts_stay_two_horizons_long():
+def test_default_n_envs_for_ppo_keeps_every_rollout_at_least_one_horizon_long():
     def n_envs(env: str, **train) -> int:
         cfg = RunConfig.model_validate({"env": {"name": env}, "train": train})
         return resolve(cfg, "test").train.n_envs
 
-    assert default_n_envs("ppo", 4096, 100) == 16  # point-mass: rollouts of 256 steps
-    assert default_n_envs("ppo", 10000, 200) == 16  # maze: 625 steps
-    assert default_n_envs("ppo", 3000, 100) == 8  # 16 does not divide n_step
-    assert default_n_envs("ppo", 2048, 100) == 8  # rollouts of 128 < two horizons
+    assert default_n_envs("ppo", 4096, 100) == 32  # point-mass: rollouts of 128 steps
+    assert default_n_envs("ppo", 10000, 200) == 16  # maze: 32 does not divide; 625 steps
+    assert default_n_envs("ppo", 2048, 100) == 16  # 2048 / 32 = 64 < one horizon
+    assert default_n_envs("ppo", 3000, 100) == 8  # neither divides n_step
+    assert default_n_envs("ppo", 1024, 100) == 8  # rollouts of 64 < one horizon
     assert default_n_envs("sac", 20000, 100) == 8  # replay ratio counts vectorised steps
-    assert n_envs("point_mass") == 16
+    assert n_envs("point_mass") == 32
+    assert n_envs("maze") == 16
     assert n_envs("point_mass", steps_per_iteration=512) == 8
     assert n_envs("point_mass", n_envs=4) == 4
