@@ -48,7 +48,7 @@ from unittest import mock
 import gymnasium as gym
 import numpy as np
 import torch
-from sprl_agents.sb3 import build_policy_kwargs, without_distribution_checks
+from sprl_agents.sb3 import PPOAgent, build_policy_kwargs, without_distribution_checks
 from sprl_envs.point_mass import CONTEXT_HIGH, CONTEXT_LOW, GAMMA, PointMassEnv, PointMassPlugin
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
@@ -65,7 +65,7 @@ TORCH_DEFAULT_THREADS = torch.get_num_threads()  # before main() pins everything
 def ppo_kwargs(n_envs: int) -> dict[str, Any]:
     """The paper's point-mass PPO as the env plugin declares it, for ``n_envs`` envs."""
     kw = PointMassPlugin(PointMassPlugin.Params()).agent_defaults("ppo")
-    kw["policy_kwargs"] = build_policy_kwargs(kw["policy_kwargs"])
+    kw["policy_kwargs"] = build_policy_kwargs(kw["policy_kwargs"], PPOAgent.sb3_optimizer_defaults)
     return {**kw, "gamma": GAMMA, "n_steps": STEPS_PER_UPDATE // n_envs}
 
 

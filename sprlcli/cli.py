@@ -160,11 +160,13 @@ def train(
             f"{cfg.train.iterations}). Continue with `sprl train --resume {run.path}`."
         ) from None
     except TrainingDiverged as exc:
-        done = session.rows[-1]["iteration"] if session.rows else 0
-        raise TrainingDiverged(
-            f"{exc.message.removesuffix(' The run keeps its last checkpoint.')} {run.path} "
-            f"keeps its checkpoint of iteration {done}."
-        ) from None
+        latest = run.latest_checkpoint()
+        kept = (
+            f"{run.path} keeps its last good checkpoint, {latest.name}."
+            if latest is not None
+            else f"{run.path} has no checkpoint yet."
+        )
+        raise TrainingDiverged(f"{exc.message} {kept}") from None
     final = session.rows[-1] if session.rows else {}
     if json_out:
         print(json.dumps({"run_dir": str(run.path), "final": jsonable(final)}))

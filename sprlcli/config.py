@@ -43,7 +43,7 @@ class TrainSection(_Strict):
     steps_per_iteration: int | None = Field(None, ge=1, description="n_step; None: env default")
     n_offset: int | None = Field(None, ge=0, description="iterations without update")
     n_envs: int | None = Field(
-        None, ge=1, description="envs stepped together; None: default_n_envs (PPO 16, else 8)"
+        None, ge=1, description="envs stepped together; None: default_n_envs (PPO 32 or 16, else 8)"
     )
     eval_every: int = Field(5, ge=0, description="iterations between evaluations (0: only last)")
     eval_episodes: int | None = Field(None, ge=1, description="None: the env protocol's")

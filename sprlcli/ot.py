@@ -38,18 +38,22 @@ BACKENDS = ("auto", "exact", "sinkhorn")
 EXACT_MAX_PAIRS = 3000 * 3000
 # GeomLoss' dense backend holds a few N x M float32 matrices; beyond this use KeOps if present.
 TENSORIZED_MAX_PAIRS = 5000 * 5000
-# In d <= 3 KeOps' multiscale backend is already 4x faster than the dense one at 1000 x 1000
-# (0.3 s against 1.2 s for a barycenter, benchmarks/results/ot.md).
+# In d <= 2 on a CPU KeOps' multiscale backend is already ~5x faster than the dense one at
+# 1000 x 1000 (0.21 s against 1.2 s for a barycenter, benchmarks/results/ot.md).
 MULTISCALE_MIN_PAIRS = 1000 * 1000
 # A source particle with less mass than this has no defined image; it stays where it is.
 _MIN_MASS = 1e-300
 # KeOps' multiscale Sinkhorn runs coarse iterations on grid cells of side ``cluster_scale`` and
 # fine ones on the particles near each cell. It was fastest with about sqrt(N) / 20 particles
-# per occupied cell of the sparser set (measured optimum 3 to 5 at N = 10k, ~8 at 40k, on 2-D
+# per occupied cell of the sparser set (measured optimum 3 to 9 at N = 10k, ~8 at 40k, on 2-D
 # sets from three distributions, benchmarks/results/ot.md), i.e. ~20 sqrt(N) cells; GeomLoss'
-# default (about 2000 cells over the bounding box) was 2 to 4x slower whenever the sets do not
-# fill their common bounding box.
+# default (about 2000 cells over the bounding box) was about 5x slower at 10k whenever the sets
+# do not fill their common bounding box.
 CELLS_PER_SQRT_N = 20.0
+# pykeops' grid_cluster packs a cell's integer coordinates into one int32 label with weights
+# (2^20, 2^10, 1): beyond 1024 cells per axis labels collide in 2-D, and in 3-D it allocates
+# 4 bytes for every label up to ~2^20 times the cells along the first axis (32 -> 128 MiB).
+MAX_CELLS_PER_AXIS = {1: 100_000, 2: 1000, 3: 32}
 
 
 @dataclass(frozen=True)
@@ -103,7 +107,8 @@ def resolve_backend(n: int, m: int, d: int, backend: str = "auto") -> str:
         backend = "sinkhorn" if cuda or n * m > EXACT_MAX_PAIRS else "exact"
     if backend == "exact":
         return "exact"
-    dense_max = MULTISCALE_MIN_PAIRS if d <= 3 else TENSORIZED_MAX_PAIRS
+    # Measured on a CPU in 2-D; elsewhere the dense backend keeps its old range.
+    dense_max = MULTISCALE_MIN_PAIRS if d <= 2 and not cuda else TENSORIZED_MAX_PAIRS
     if n * m < dense_max or not keops_available():
         sub = "tensorized"
     else:
@@ -177,19 +182,24 @@ def multiscale_cluster_scale(x: np.ndarray, y: np.ndarray) -> float:
 
     Scans sides ``span * 2**(-k/4)`` down from the common bounding box's longest edge and
     returns the first at which the sparser of ``x`` and ``y`` has at most
-    ``max(2, sqrt(N) / CELLS_PER_SQRT_N)`` particles per occupied cell.
+    ``max(2, sqrt(N) / CELLS_PER_SQRT_N)`` particles per occupied cell, but never one below
+    ``span / MAX_CELLS_PER_AXIS[d]`` (what pykeops' clustering can label). Atoms (many
+    particles on few points) end at that floor, one cell per atom.
     """
     both = np.concatenate([x, y])
     lo = both.min(axis=0)
-    span = float(np.max(both.max(axis=0) - lo)) or 1.0
+    span = float(np.max(both.max(axis=0) - lo))
+    if span == 0.0:
+        return 1.0  # one point repeated: any side puts it in one cell
+    floor = span / MAX_CELLS_PER_AXIS.get(x.shape[1], 32)
     target = max(2.0, np.sqrt(min(len(x), len(y))) / CELLS_PER_SQRT_N)
-    side = span
     for k in range(128):
         side = span * 2.0 ** (-k / 4)
-        per_cell = min(len(x) / _cell_count(x, lo, side), len(y) / _cell_count(y, lo, side))
-        if per_cell <= target:
+        if side <= floor:
             break
-    return side
+        if min(len(x) / _cell_count(x, lo, side), len(y) / _cell_count(y, lo, side)) <= target:
+            return side
+    return floor
 
 
 def _sinkhorn(

@@ -74,7 +74,7 @@ class CurriculumVecEnv(VecEnv):
                 f"the agent sent non-finite actions (NaN or inf) to env slots "
                 f"{np.flatnonzero(bad).tolist()} after {self.total_steps} env steps: training "
                 "has diverged (a learning rate too large for this task, or NaN / inf in the "
-                "observations or rewards). The run keeps its last checkpoint."
+                "observations or rewards)."
             )
         self._actions = actions
 

@@ -290,3 +290,29 @@ def test_multiscale_barycenter_matches_the_1d_answer(monkeypatch):
         )
         err = np.abs(np.sort(res.particles[:, j]) - truth).mean()
         assert err < 0.01 * (truth.max() - truth.min())
+
+
+def test_multiscale_cluster_scale_stays_within_what_pykeops_can_label():
+    atoms_x = np.repeat([[-3.0, 0.5], [3.0, 0.5]], 300, axis=0)
+    atoms_y = np.repeat([[0.0, 4.0], [-2.0, 1.0], [2.0, 6.0]], 200, axis=0)
+    # Atoms never thin out to the target: the side stops at span / 1000 (< 1024 cells per axis).
+    assert sot.multiscale_cluster_scale(atoms_x, atoms_y) == pytest.approx(6.0 / 1000)
+    same = np.ones((50, 2))
+    assert sot.multiscale_cluster_scale(same, same) > 0.0
+    rng = np.random.default_rng(0)
+    narrow = rng.normal(size=(2000, 3)) * [1.0, 0.01, 0.01]
+    narrow[0] = [0.0, 50.0, 50.0]  # one outlier makes the box huge
+    side = sot.multiscale_cluster_scale(narrow, rng.normal(size=(2000, 3)))
+    span = np.ptp(narrow, axis=0).max() + 1e-9
+    assert side >= span / 32 * 0.99  # pykeops' 3-D label table stays small
+
+
+@pytest.mark.skipif(not sot.keops_available(), reason="pykeops (the keops extra) not installed")
+def test_multiscale_on_atoms_gives_the_exact_cost(monkeypatch):
+    monkeypatch.setattr(sot, "MULTISCALE_MIN_PAIRS", 0)
+    x = np.repeat([[-3.0, 0.5], [3.0, 0.5]], 300, axis=0)
+    y = np.repeat([[0.0, 4.0], [-2.0, 1.0], [2.0, 6.0]], 200, axis=0)
+    res = sot.transport(x, y, backend="sinkhorn")
+    assert res.backend.split("@")[0] == "sinkhorn/multiscale"
+    exact = sot.transport(x, y, backend="exact")
+    assert res.cost == pytest.approx(exact.cost, rel=0.01)

@@ -9,23 +9,48 @@ import numpy as np
 import pytest
 import torch
 from sprl_agents.sb3 import build_policy_kwargs, without_distribution_checks
+from stable_baselines3 import PPO
 
 from sprlcli.api import BatchEnv
+from sprlcli.config import RunConfig, resolve
 from sprlcli.errors import TrainingDiverged
+from sprlcli.training import Session
 from sprlcli.vecenv import CurriculumVecEnv
 
 
 def test_default_adam_is_fused_unless_the_user_chooses():
     assert build_policy_kwargs(None)["optimizer_kwargs"] == {"fused": True}
-    assert build_policy_kwargs({"optimizer_kwargs": {"eps": 1e-5}})["optimizer_kwargs"] == {
+    # An agent's SB3 defaults (PPO: eps 1e-5) are kept when the user gives no optimizer kwargs.
+    assert build_policy_kwargs(None, {"eps": 1e-5})["optimizer_kwargs"] == {
         "eps": 1e-5,
         "fused": True,
     }
-    assert build_policy_kwargs({"optimizer_kwargs": {"foreach": True}})["optimizer_kwargs"] == {
-        "foreach": True
-    }
+    given = build_policy_kwargs({"optimizer_kwargs": {"betas": (0.8, 0.9)}}, {"eps": 1e-5})
+    assert given["optimizer_kwargs"] == {"betas": (0.8, 0.9), "fused": True}
+    for choice in ({"foreach": True}, {"fused": False}, {"differentiable": True}):
+        assert build_policy_kwargs({"optimizer_kwargs": choice})["optimizer_kwargs"] == choice
     other = build_policy_kwargs({"optimizer_class": torch.optim.RMSprop})
     assert "optimizer_kwargs" not in other
+
+
+@pytest.mark.parametrize("agent", ["ppo", "sac"])
+def test_agents_build_sb3s_own_optimizer_settings_fused(agent):
+    """PPO's policy uses Adam(eps=1e-5) when SB3 picks the optimizer kwargs; SAC's torch's."""
+    cfg = resolve(
+        RunConfig.model_validate(
+            {"env": {"name": "point_mass"}, "agent": {"name": agent}, "train": {"n_envs": 2}}
+        ),
+        "test",
+    )
+    session = Session.build(cfg)
+    policy = session.agent.model.policy
+    opts = (
+        [policy.optimizer] if agent == "ppo" else [policy.actor.optimizer, policy.critic.optimizer]
+    )
+    for opt in opts:
+        assert opt.defaults["fused"] is True
+        assert opt.defaults["eps"] == (1e-5 if agent == "ppo" else 1e-8)
+    session.vec.close()
 
 
 def test_fused_adam_makes_the_same_update():
@@ -81,13 +106,17 @@ def test_non_finite_actions_stop_the_loop_naming_the_slots():
         vec.step(actions)
 
 
-def test_a_diverging_run_exits_1_in_one_paragraph_and_keeps_its_checkpoint(sprl, tmp_path):
+def test_a_diverging_run_exits_1_in_one_paragraph_and_saves_no_nan_checkpoint(sprl, tmp_path):
     out = tmp_path / "run"
     res = sprl(
         "train", "--env", "point_mass", "--curriculum", "random", "--iterations", "3",
-        "--steps-per-iteration", "1024", "--set", "agent.learning_rate=1e6", "--out", str(out),
+        "--steps-per-iteration", "1024", "--set", "agent.learning_rate=1e6",
+        "--set", "train.eval_every=1", "--out", str(out),
     )  # fmt: skip
     assert res.returncode == 1
     assert "Traceback" not in res.stderr
-    assert "non-finite actions" in res.stderr and str(out) in res.stderr
-    assert (out / "checkpoints" / "iter_00001").exists()
+    assert "training has diverged" in res.stderr and str(out) in res.stderr
+    assert "non-finite (NaN or inf) weights" in res.stderr
+    for ckpt in (out / "checkpoints").glob("iter_*"):
+        model = PPO.load(ckpt / "agent.zip", device="cpu")
+        assert all(bool(torch.isfinite(p).all()) for p in model.policy.parameters())

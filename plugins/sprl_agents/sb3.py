@@ -23,6 +23,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sprlcli.api import API_VERSION, Agent, AgentContext, PluginParams
+from sprlcli.errors import TrainingDiverged
 
 ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
     "tanh": torch.nn.Tanh,
@@ -92,18 +93,24 @@ class SACParams(SB3Params):
     algo = SAC
 
 
-def build_policy_kwargs(raw: dict[str, Any] | None) -> dict[str, Any]:
+def build_policy_kwargs(
+    raw: dict[str, Any] | None, default_optimizer_kwargs: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Policy kwargs with the paper's default net and activation names resolved.
 
     With SB3's default optimizer (Adam) the fused implementation is used unless the
     optimizer kwargs choose otherwise: the same update, one kernel for all parameters instead
-    of a Python loop over them (about 15 % of a point-mass PPO update on a CPU).
+    of a Python loop over them (about 15 % of a point-mass PPO update on a CPU). SB3's
+    policies fill their own optimizer defaults only when no optimizer kwargs are given at all
+    (PPO's: Adam ``eps=1e-5``), so an agent passes them as ``default_optimizer_kwargs`` to keep
+    them when the kwargs are built here.
     """
     kw = dict(DEFAULT_POLICY_KWARGS)
     kw.update(raw or {})
     if "optimizer_class" not in kw:
-        opt = dict(kw.get("optimizer_kwargs") or {})
-        if "fused" not in opt and "foreach" not in opt:
+        given = kw.get("optimizer_kwargs")
+        opt = dict(default_optimizer_kwargs or {}) if given is None else dict(given)
+        if not {"fused", "foreach", "differentiable"} & opt.keys():
             opt["fused"] = True
         kw["optimizer_kwargs"] = opt
     act = kw.get("activation_fn")
@@ -137,6 +144,8 @@ class SB3Agent(Agent):
 
     api_version = API_VERSION
     algo: ClassVar[type[BaseAlgorithm]]
+    # What the algorithm's SB3 policy uses when given no optimizer kwargs.
+    sb3_optimizer_defaults: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, params: SB3Params, env: Any, ctx: AgentContext) -> None:
         self.params = params
@@ -150,12 +159,27 @@ class SB3Agent(Agent):
     def constructor_kwargs(self, params: SB3Params, ctx: AgentContext) -> dict[str, Any]:
         kwargs = dict(params.model_extra or {})
         kwargs.setdefault("gamma", ctx.gamma)
-        kwargs["policy_kwargs"] = build_policy_kwargs(kwargs.get("policy_kwargs"))
+        kwargs["policy_kwargs"] = build_policy_kwargs(
+            kwargs.get("policy_kwargs"), self.sb3_optimizer_defaults
+        )
         return kwargs
 
     def learn(self, n_steps: int, callback: Any = None) -> None:
         with without_distribution_checks():
             self.model.learn(total_timesteps=n_steps, callback=callback, reset_num_timesteps=False)
+        # Checked before the loop evaluates or checkpoints, so no NaN policy is ever saved.
+        bad = [
+            name
+            for name, p in self.model.policy.named_parameters()
+            if not bool(torch.isfinite(p).all())
+        ]
+        if bad:
+            raise TrainingDiverged(
+                f"the {self.algo.__name__} update made non-finite (NaN or inf) weights in "
+                f"{', '.join(bad[:3])}{' and more' if len(bad) > 3 else ''}: training has "
+                "diverged (a learning rate too large for this task, or NaN / inf in the "
+                "observations or rewards)."
+            )
 
     def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         action, _ = self.model.predict(obs, deterministic=deterministic)
@@ -176,6 +200,7 @@ class PPOAgent(SB3Agent):
 
     Params = PPOParams
     algo = PPO
+    sb3_optimizer_defaults: ClassVar[dict[str, Any]] = {"eps": 1e-5}  # ActorCriticPolicy's
 
     @staticmethod
     def validate_iteration(params: dict[str, Any], steps_per_iteration: int, n_envs: int) -> None:
