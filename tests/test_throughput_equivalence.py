@@ -24,6 +24,7 @@ from sprl_envs.point_mass import (
     PointMassBatch,
     PointMassEnv,
     PointMassPlugin,
+    reward_and_success,
     substeps,
 )
 
@@ -82,6 +83,14 @@ def test_substeps_bit_identical_to_reference(n):
         state[reset] = START
         ctx[reset] = rng.uniform([-4, 0.5], [4, 8], size=(int(reset.sum()), 2))
     assert crashes > 0 and crossings > 0  # both branches of the wall were exercised
+
+
+def test_reward_is_bit_identical_to_the_norm_formula():
+    state = np.random.default_rng(0).uniform(-4.0, 4.0, size=(10_000, 4))
+    dist = np.linalg.norm(state[:, 0::2] - np.array([0.0, -3.0]), axis=1)
+    reward, success = reward_and_success(state)
+    np.testing.assert_array_equal(reward, np.exp(-0.6 * dist))
+    np.testing.assert_array_equal(success, dist < 0.25)
 
 
 class _CountdownBatch(BatchEnv):
