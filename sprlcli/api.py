@@ -17,6 +17,7 @@ required member. Plugins are constructed by the loop and never call the loop bac
 from __future__ import annotations
 
 import abc
+import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -237,9 +238,13 @@ class EnvPlugin(abc.ABC):
         """The paper's hyperparameters of ``agent`` on this env (user settings override them)."""
         return {}
 
+    # The paper's hyperparameters per curriculum on this env (e.g. delta, epsilon); the
+    # default curriculum_defaults reads this table.
+    curriculum_table: ClassVar[dict[str, dict[str, Any]]] = {}
+
     def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
-        """The paper's hyperparameters of ``curriculum`` on this env (e.g. delta, epsilon)."""
-        return {}
+        """The paper's hyperparameters of ``curriculum`` on this env (a copy, safe to edit)."""
+        return copy.deepcopy(self.curriculum_table.get(curriculum, {}))
 
     def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
         """Draw the env (and optionally a set of contexts over it) to a PNG at ``path``."""

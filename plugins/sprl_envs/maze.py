@@ -18,7 +18,6 @@ most 3 * 0.1 = 0.3 (Euclidean).
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any, ClassVar
@@ -322,6 +321,7 @@ class MazePlugin(EnvPlugin):
     """The maze env plugin: goal contexts, targets ``uniform`` (mu) and ``feasible``."""
 
     api_version = API_VERSION
+    curriculum_table = _CURRICULUM_DEFAULTS
     gamma = 0.995
     horizon = HORIZON
     default_agent = "ppo"
@@ -389,9 +389,6 @@ class MazePlugin(EnvPlugin):
         if agent == "sac":
             return {"policy_kwargs": arch}
         return {}
-
-    def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
-        return copy.deepcopy(_CURRICULUM_DEFAULTS.get(curriculum, {}))
 
     def initial_observations(self, contexts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """s0 for each context: a start position uniform in [-1, 1]^2, zero velocity."""

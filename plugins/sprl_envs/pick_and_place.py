@@ -20,7 +20,6 @@ u = sign(d) max(0.2, |d|) of :func:`command`.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -376,6 +375,21 @@ class PickAndPlaceParams(PluginParams):
     )
 
 
+# The paper's Tables 1 to 3, pick-and-place row; J per context by a sliding window of successes.
+_WINDOW = {"kind": "window", "value": "success"}
+_CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
+    "g_sprl": {"delta": 0.5, "epsilon": 0.5, "estimator": _WINDOW},
+    "np_sprl": {"delta": 0.5, "epsilon": 0.5, "estimator": _WINDOW},
+    "wb_sprl": {"delta": 0.5, "epsilon": 0.13, "delta_h": 0.8, "estimator": _WINDOW},
+    "currot": {"delta": 0.5, "epsilon": 0.13, "estimator": _WINDOW},
+    "alp_gmm": {"p_rand": 0.2, "n_rollout": 50, "s_buffer": 500},
+    "goal_gan": {"delta_noise": 0.1, "n_rollout": 50, "p_success": 0.2},
+    "acl": {"eta": 0.05, "eps": 0.05},
+    "plr": {"rho": 0.3, "beta": 0.45, "p": 0.7},
+    "vds": {"lr": 5e-4, "n_ep": 10, "n_batch": 40},
+}
+
+
 class PickAndPlacePlugin(EnvPlugin):
     """Start-state curriculum over one Fetch pick-and-place demonstration, c in [0, 1].
 
@@ -385,6 +399,7 @@ class PickAndPlacePlugin(EnvPlugin):
     """
 
     api_version = API_VERSION
+    curriculum_table = _CURRICULUM_DEFAULTS
     Params = PickAndPlaceParams
     gamma = GAMMA
     horizon = HORIZON
@@ -442,9 +457,6 @@ class PickAndPlacePlugin(EnvPlugin):
             return {"policy_kwargs": arch}
         return {}
 
-    def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
-        return copy.deepcopy(_CURRICULUM_DEFAULTS.get(curriculum, {}))
-
     def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
         """The demonstration's gripper and cube xyz over c, with ``contexts`` as a histogram."""
         import matplotlib
@@ -473,18 +485,3 @@ class PickAndPlacePlugin(EnvPlugin):
         fig.tight_layout()
         fig.savefig(path, dpi=100)
         plt.close(fig)
-
-
-# The paper's Tables 1 to 3, pick-and-place row; J per context by a sliding window of successes.
-_WINDOW = {"kind": "window", "value": "success"}
-_CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
-    "g_sprl": {"delta": 0.5, "epsilon": 0.5, "estimator": _WINDOW},
-    "np_sprl": {"delta": 0.5, "epsilon": 0.5, "estimator": _WINDOW},
-    "wb_sprl": {"delta": 0.5, "epsilon": 0.13, "delta_h": 0.8, "estimator": _WINDOW},
-    "currot": {"delta": 0.5, "epsilon": 0.13, "estimator": _WINDOW},
-    "alp_gmm": {"p_rand": 0.2, "n_rollout": 50, "s_buffer": 500},
-    "goal_gan": {"delta_noise": 0.1, "n_rollout": 50, "p_success": 0.2},
-    "acl": {"eta": 0.05, "eps": 0.05},
-    "plr": {"rho": 0.3, "beta": 0.45, "p": 0.7},
-    "vds": {"lr": 5e-4, "n_ep": 10, "n_batch": 40},
-}

@@ -13,7 +13,6 @@ give the same trajectories for the same actions and noise.
 
 from __future__ import annotations
 
-import copy
 from typing import Any
 
 import gymnasium as gym
@@ -182,6 +181,25 @@ class PointMassParams(PluginParams):
     """The point-mass env has no parameters: it is exactly the paper's."""
 
 
+# The paper's Tables 1 to 3, point-mass row.
+_CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
+    "g_sprl": {
+        "delta": 4.0,
+        "epsilon": 0.25,
+        "std_lower_bound": [0.2, 0.1875],
+        "kl_threshold": 8000,
+    },
+    "np_sprl": {"delta": 4.0, "epsilon": 0.25, "entropy_lower_bound": 4.0, "kl_threshold": 1000},
+    "wb_sprl": {"delta": 4.0, "epsilon": 0.25, "delta_h": 6.0},
+    "currot": {"delta": 4.0, "epsilon": 0.25},
+    "alp_gmm": {"p_rand": 0.2, "n_rollout": 100, "s_buffer": 500},
+    "goal_gan": {"delta_noise": 0.1, "n_rollout": 200, "p_success": 0.3},
+    "acl": {"eta": 0.01, "eps": 0.2},
+    "plr": {"rho": 0.3, "beta": 0.3, "p": 0.7},
+    "vds": {"lr": 5e-4, "n_ep": 3, "n_batch": 40},
+}
+
+
 class PointMassPlugin(EnvPlugin):
     """Point-mass gate: contexts (gate position, gate width), targets mu1 and mu2.
 
@@ -190,6 +208,7 @@ class PointMassPlugin(EnvPlugin):
     """
 
     api_version = API_VERSION
+    curriculum_table = _CURRICULUM_DEFAULTS
     Params = PointMassParams
     gamma = GAMMA
     horizon = HORIZON
@@ -237,9 +256,6 @@ class PointMassPlugin(EnvPlugin):
             return {"policy_kwargs": arch}
         return {}
 
-    def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
-        return copy.deepcopy(_CURRICULUM_DEFAULTS.get(curriculum, {}))
-
     def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
         import matplotlib
 
@@ -259,22 +275,3 @@ class PointMassPlugin(EnvPlugin):
         fig.tight_layout()
         fig.savefig(path, dpi=100)
         plt.close(fig)
-
-
-# The paper's Tables 1 to 3, point-mass row.
-_CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
-    "g_sprl": {
-        "delta": 4.0,
-        "epsilon": 0.25,
-        "std_lower_bound": [0.2, 0.1875],
-        "kl_threshold": 8000,
-    },
-    "np_sprl": {"delta": 4.0, "epsilon": 0.25, "entropy_lower_bound": 4.0, "kl_threshold": 1000},
-    "wb_sprl": {"delta": 4.0, "epsilon": 0.25, "delta_h": 6.0},
-    "currot": {"delta": 4.0, "epsilon": 0.25},
-    "alp_gmm": {"p_rand": 0.2, "n_rollout": 100, "s_buffer": 500},
-    "goal_gan": {"delta_noise": 0.1, "n_rollout": 200, "p_success": 0.3},
-    "acl": {"eta": 0.01, "eps": 0.2},
-    "plr": {"rho": 0.3, "beta": 0.3, "p": 0.7},
-    "vds": {"lr": 5e-4, "n_ep": 3, "n_batch": 40},
-}

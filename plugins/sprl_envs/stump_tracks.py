@@ -21,7 +21,6 @@ linspace(0, 6, 10)`` (the same in every task-space variant), a deterministic pol
 
 from __future__ import annotations
 
-import copy
 import importlib.util
 import sys
 from pathlib import Path
@@ -317,6 +316,7 @@ class StumpTracksPlugin(EnvPlugin):
     """TeachMyAgent stump tracks: context (mean stump height h, spacing), target uniform."""
 
     api_version = API_VERSION
+    curriculum_table = _CURRICULUM_DEFAULTS
     Params = StumpTracksParams
     gamma = 0.99
     horizon = HORIZON
@@ -382,9 +382,6 @@ class StumpTracksPlugin(EnvPlugin):
             "gamma": 0.99,
             "learning_starts": 10_000,
         }
-
-    def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
-        return copy.deepcopy(_CURRICULUM_DEFAULTS.get(curriculum, {}))
 
     def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
