@@ -127,10 +127,19 @@ profiles:
   paper:
     description: The full budget (400 x 10000 steps, 10 seeds, every curriculum).
   quick:
-    description: 3 seeds, 100 iterations (a quarter of the budget), the methods the claims compare.
+    description: >-
+      The paper's per-run budget and evaluation protocol (400 x 10000 steps, n_offset 5, 100
+      goals every 10 iterations), 3 seeds, the curricula the claims compare plus Default and
+      Random: 15 runs.
+    seeds: 3
+    curricula: [default, random, g_sprl, np_sprl, wb_sprl]
+  short:
+    description: >-
+      A quarter of the budget (100 of 400 iterations), 3 seeds; claims shown but not enforced.
     iterations: 100
     seeds: 3
     curricula: [default, g_sprl, np_sprl, wb_sprl]
+    enforce_claims: false
   smoke:
     description: Minutes; 2 curricula, 1 seed, 3 iterations of 2000 steps; claims not enforced.
     iterations: 3

@@ -130,11 +130,20 @@ profiles:
   paper:
     description: The chosen full budget (200 x 3000 steps, 10 seeds, every curriculum).
   quick:
-    description: 3 seeds, 60 iterations, the methods the claims compare.
+    description: >-
+      The chosen per-run budget (200 x 3000 SAC steps, n_offset 25, 20 episodes every 5
+      iterations), 3 seeds, the curricula the claims compare plus Random: 12 runs.
+    seeds: 3
+    curricula: [default, random, np_sprl, wb_sprl]
+  short:
+    description: >-
+      60 of 200 iterations, 3 seeds, the methods the claims compare; claims shown but not
+      enforced.
     iterations: 60
     n_offset: 10
     seeds: 3
     curricula: [default, np_sprl, wb_sprl]
+    enforce_claims: false
   smoke:
     description: Minutes; 2 curricula, 1 seed, 3 iterations of 600 steps; claims not enforced.
     iterations: 3

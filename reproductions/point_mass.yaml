@@ -131,13 +131,22 @@ profiles:
     description: The full budget (200 x 4096 steps, 10 seeds, every curriculum).
   quick:
     description: >-
-      3 seeds, 50 iterations (a quarter of the budget), the four methods the claims compare;
-      sized to finish in under 30 minutes on 2 cores with --jobs 2.
+      The paper's per-run budget and evaluation protocol (200 x 4096 steps, n_offset 5, 50
+      target episodes every 5 iterations), 3 seeds, the curricula the claims compare plus
+      Default and Random: 30 runs.
+    seeds: 3
+    curricula: [default, random, g_sprl, np_sprl, wb_sprl]
+  short:
+    description: >-
+      A quarter of the budget (50 of 200 iterations), 3 seeds, 30 evaluation episodes every 10
+      iterations. No curriculum has left the easy tasks by then, so the claims are shown but
+      not enforced.
     iterations: 50
     seeds: 3
     eval_every: 10
     eval_episodes: 30
     curricula: [default, g_sprl, np_sprl, wb_sprl]
+    enforce_claims: false
   smoke:
     description: >-
       Minutes: target mu1, 4 curricula, 2 seeds, 6 iterations of 2048 steps (evaluated every

@@ -86,10 +86,18 @@ profiles:
   paper:
     description: TeachMyAgent's budget (20M steps, 16 seeds).
   quick:
-    description: 3 seeds, 2M env steps (a tenth of the budget).
+    description: >-
+      TeachMyAgent's per-run budget (20M SAC steps, evaluated every 500k steps), 3 seeds, every
+      curriculum of the spec. Far beyond a 2-core machine: see docs/reproductions.md for the
+      measured steps/s and the projected CPU-hours.
+    seeds: 3
+  short:
+    description: >-
+      3 seeds, 2M env steps (a tenth of the budget); claims shown but not enforced.
     iterations: 100
     eval_every: 20
     seeds: 3
+    enforce_claims: false
   smoke:
     description: >-
       Minutes; 2 curricula, 1 seed, target mostly_trivial, 2 iterations of 2000 steps, SAC

@@ -243,10 +243,39 @@ def test_point_mass_spec_pins_the_paper_table():
     assert (c["goal_gan"]["n_rollout"], c["vds"]["n_ep"]) == (200, 3)
     assert spec.agent.params["n_epochs"] == 4 and spec.agent.params["gae_lambda"] == 0.99
     quick = expand(spec, "quick")
-    assert len(quick) == 24 and {r.curriculum for r in quick} == {
+    assert len(quick) == 30 and {r.curriculum for r in quick} == {
         "default",
+        "random",
         "g_sprl",
         "np_sprl",
         "wb_sprl",
     }
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_quick_profile_keeps_the_paper_per_run_budget(name):
+    """`quick` may cut seeds and curricula only: a cut budget cannot show the claims."""
+    spec = load_spec(bundled_specs()[name])
+    paper, quick = expand(spec, "paper"), expand(spec, "quick")
+    assert len({r.seed for r in quick}) == 3
+    assert {r.curriculum for r in quick} <= {r.curriculum for r in paper}
+    budget = {"iterations", "steps_per_iteration", "n_offset", "eval_every", "eval_episodes"}
+    ref = paper[0].config.train.model_dump(include=budget)
+    for r in quick:
+        assert r.config.train.model_dump(include=budget) == ref, r.run_id
+    claimed = {c.a for c in spec.claims} | {c.b for c in spec.claims if c.b}
+    assert claimed & set(spec.curricula) <= {r.curriculum for r in quick}
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_reduced_budget_profiles_do_not_enforce_claims(name):
+    spec = load_spec(bundled_specs()[name])
+    paper = expand(spec, "paper")[0].config.train
+    for pname, prof in spec.profiles.items():
+        runs = expand(spec, pname)
+        cut = runs[0].config.train.iterations < paper.iterations or (
+            runs[0].config.train.steps_per_iteration < paper.steps_per_iteration
+        )
+        if cut:
+            assert prof is not None and prof.enforce_claims is False, (name, pname)
     assert isinstance(Spec.model_validate(spec.model_dump()), Spec)
