@@ -129,7 +129,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
         resumed = run.config_path.exists() and run.latest_checkpoint() is not None
         if not resumed:
             # Nothing worth keeping: start from scratch (this also clears an old log).
-            run = RunDir.create(path, cfg, ["sprl", "reproduce", task["run_id"]], overwrite=True)
+            run = RunDir.recreate(path, cfg, ["sprl", "reproduce", task["run_id"]])
         with _redirect_to(log):
             print(
                 f"[{time.strftime('%Y-%m-%dT%H:%M:%S')}] {'resume' if resumed else 'start'} "

@@ -107,11 +107,29 @@ class RunDir:
 
     @staticmethod
     def check_free(path: Path, overwrite: bool) -> None:
-        """Refuse an existing non-empty directory unless ``overwrite``."""
+        """Refuse an existing non-empty directory, unless ``overwrite`` and sprl made it.
+
+        ``--overwrite`` deletes the folder, so it is honoured only for a folder that holds a
+        run (``config.yaml`` and ``meta.json``) or an experiment (``experiment.json``), never
+        for the working directory or one of its parents.
+        """
         path = Path(path)
         if path.exists() and not path.is_dir():
             raise ConfigError(f"run directory {path} exists and is not a directory.")
-        if path.exists() and any(path.iterdir()) and not overwrite:
+        if not path.exists() or not any(path.iterdir()):
+            return
+        if not is_sprl_folder(path):
+            raise ConfigError(
+                f"{path} already exists and is not a sprl run directory (it has no config.yaml "
+                f"and meta.json; it holds e.g. '{_first_entry(path)}'). sprl replaces only "
+                "folders it made, so nothing was changed. Choose another --out."
+            )
+        if overwrite and _holds_cwd(path):
+            raise ConfigError(
+                f"{path} is the working directory or one of its parents; --overwrite will not "
+                "delete it. Choose another --out."
+            )
+        if not overwrite:
             raise ConfigError(
                 f"run directory {path} already exists. Use `sprl train --resume {path}` to "
                 "continue it, or --overwrite to start it again from scratch."
@@ -119,10 +137,27 @@ class RunDir:
 
     @classmethod
     def create(cls, path: Path, cfg: RunConfig, argv: list[str], overwrite: bool = False) -> RunDir:
+        """A new run directory at ``path`` (``check_free`` says what ``overwrite`` replaces)."""
         path = Path(path)
         cls.check_free(path, overwrite)
         if path.exists() and any(path.iterdir()):
             shutil.rmtree(path)
+        return cls._populate(path, cfg, argv)
+
+    @classmethod
+    def recreate(cls, path: Path, cfg: RunConfig, argv: list[str]) -> RunDir:
+        """Start a run of an experiment folder again from scratch.
+
+        Only for ``sprl reproduce``, whose runs live at paths it derived itself inside its own
+        experiment folder: a run killed while being created may lack ``meta.json`` there.
+        """
+        path = Path(path)
+        if path.exists():
+            shutil.rmtree(path)
+        return cls._populate(path, cfg, argv)
+
+    @classmethod
+    def _populate(cls, path: Path, cfg: RunConfig, argv: list[str]) -> RunDir:
         run = cls(path)
         path.mkdir(parents=True, exist_ok=True)
         atomic_write_text(run.config_path, to_yaml(cfg))
@@ -233,6 +268,23 @@ class RunDir:
 
     def mark_complete(self) -> None:
         atomic_write_text(self.path / "COMPLETE", time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+
+
+def is_sprl_folder(path: Path) -> bool:
+    """A folder sprl made: a run (config.yaml + meta.json) or an experiment (experiment.json)."""
+    path = Path(path)
+    run = (path / "config.yaml").is_file() and (path / "meta.json").is_file()
+    return run or (path / "experiment.json").is_file()
+
+
+def _holds_cwd(path: Path) -> bool:
+    here, target = Path.cwd().resolve(), path.resolve()
+    return here == target or target in here.parents
+
+
+def _first_entry(path: Path) -> str:
+    names = sorted(p.name for p in path.iterdir())
+    return names[0][:80] if names else ""
 
 
 def _json_default(obj: Any) -> Any:

@@ -264,6 +264,11 @@ def train(
     t = cfg.train
     if resume:
         session.restore(run)
+    if session.iteration > 0:
+        # The checkpoint is the truth: a kill between writing it and the metrics files leaves
+        # them a row short, and a resume that has nothing left to train must still repair them.
+        run.write_metrics(session.rows)
+        run.write_updates(session.updates)
     # Snapshot p_0 so plots show where the curriculum started.
     if session.iteration == 0:
         session.snapshot(run)

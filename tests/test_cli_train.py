@@ -210,7 +210,8 @@ def test_malformed_yaml_and_existing_run_dir(sprl, tmp_path):
     existing.mkdir()
     (existing / "keep.txt").write_text("precious")
     res = sprl("train", "--out", str(existing), "--iterations", "1")
-    assert res.returncode == 3 and "--resume" in res.stderr
+    assert res.returncode == 3 and "not a sprl run directory" in res.stderr
+    assert "--overwrite" not in res.stderr  # it must not suggest deleting a user's folder
     assert (existing / "keep.txt").read_text() == "precious"
 
 
