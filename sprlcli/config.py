@@ -12,14 +12,34 @@ from __future__ import annotations
 
 import copy
 import difflib
+import re
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator
 
 from sprlcli import registry
-from sprlcli.errors import ConfigError
+from sprlcli.errors import ConfigError, excerpt
+
+# A config or spec holds a few hundred values; more after expanding YAML aliases is a bomb.
+MAX_YAML_NODES = 100_000
+# Beyond these a value is a typo, and building it would exhaust memory before any error.
+MAX_STEPS_PER_ITERATION = 10**8
+MAX_N_ENVS = 2**16
+# Device strings accepted without importing torch (anything else is checked by torch).
+_COMMON_DEVICE = re.compile(r"auto|(cpu|cuda|mps|xpu)(:\d+)?")
+
+
+def _not_bool(value: Any) -> Any:
+    # pydantic's lax mode reads true as 1; `iterations: true` is a mistake, not one iteration.
+    if isinstance(value, bool):
+        raise ValueError(f"expected an integer, not the boolean {str(value).lower()}")
+    return value
+
+
+Int = Annotated[int, BeforeValidator(_not_bool)]
+"""An int field that refuses booleans (and, as pydantic does, non-integral floats)."""
 
 
 class _Strict(BaseModel):
@@ -38,18 +58,43 @@ class PluginSection(_Strict):
 
 
 class TrainSection(_Strict):
-    seed: int = 0
-    iterations: int = Field(200, ge=1)
-    steps_per_iteration: int | None = Field(None, ge=1, description="n_step; None: env default")
-    n_offset: int | None = Field(None, ge=0, description="iterations without update")
-    n_envs: int | None = Field(
-        None, ge=1, description="envs stepped together; None: default_n_envs (PPO 32 or 16, else 8)"
+    seed: Int = Field(0, ge=0, description="root of the seed tree (numpy needs it >= 0)")
+    iterations: Int = Field(200, ge=1)
+    steps_per_iteration: Int | None = Field(
+        None, ge=1, le=MAX_STEPS_PER_ITERATION, description="n_step; None: env default"
     )
-    eval_every: int = Field(5, ge=0, description="iterations between evaluations (0: only last)")
-    eval_episodes: int | None = Field(None, ge=1, description="None: the env protocol's")
-    checkpoint_every: int = Field(1, ge=1)
-    threads: int = Field(1, ge=1, description="torch intra-op threads")
+    n_offset: Int | None = Field(None, ge=0, description="iterations without update")
+    n_envs: Int | None = Field(
+        None,
+        ge=1,
+        le=MAX_N_ENVS,
+        description="envs stepped together; None: default_n_envs (PPO 32 or 16, else 8)",
+    )
+    eval_every: Int = Field(5, ge=0, description="iterations between evaluations (0: only last)")
+    eval_episodes: Int | None = Field(None, ge=1, description="None: the env protocol's")
+    checkpoint_every: Int = Field(1, ge=1)
+    threads: Int = Field(1, ge=1, description="torch intra-op threads")
     device: str = "cpu"
+
+    @field_validator("device")
+    @classmethod
+    def _known_device(cls, value: str) -> str:
+        return check_device(value)
+
+
+def check_device(value: str) -> str:
+    """``value`` if torch (or SB3's 'auto') accepts it as a device string, else ValueError."""
+    if _COMMON_DEVICE.fullmatch(value):
+        return value
+    import torch  # only for unusual device strings: keeps config loading light
+
+    try:
+        torch.device(value)
+    except (RuntimeError, ValueError):
+        raise ValueError(
+            f"unknown device {excerpt(value)}; use cpu, cuda, cuda:N, mps or auto"
+        ) from None
+    return value
 
 
 class AgentSection(_Strict):
@@ -89,21 +134,122 @@ def format_validation(exc: ValidationError, where: str, prefix: str = "") -> str
             if allowed:
                 msg += f" Allowed: {', '.join(allowed)}"
         elif "input" in err and err["type"] not in ("missing",):
-            msg += f" (got {err['input']!r})"
-        parts.append(f"{loc}: {msg}")
+            msg += f" (got {excerpt(err['input'])})"
+        parts.append(f"{loc}: {msg.removeprefix('Value error, ')}")
     return f"invalid configuration in {where}: " + "; ".join(parts) + "."
 
 
+class _DuplicateKey(Exception):
+    """A mapping names one key twice (plain Exception: parse_set's YAMLError fallback must not
+    swallow it)."""
+
+    def __init__(self, key: Any, line: int) -> None:
+        super().__init__(key, line)
+        self.key, self.line = key, line
+
+
+class _ConfigLoader(yaml.SafeLoader):
+    """SafeLoader that refuses duplicate keys, which plain YAML resolves silently (last wins)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # '<<': explicit keys may override
+                continue
+            key = self.construct_object(key_node, deep=True)
+            try:
+                duplicate = key in seen
+            except TypeError:  # unhashable: the SafeLoader names that error itself
+                break
+            if duplicate:
+                raise _DuplicateKey(key, key_node.start_mark.line + 1)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+_ConfigLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _ConfigLoader.construct_mapping
+)
+
+
+def expanded_size(data: Any, limit: int = MAX_YAML_NODES) -> int:
+    """Values in ``data`` counting every alias as a full copy; stops counting past ``limit``.
+
+    YAML aliases share one object, so a 1 KB file can describe 10^9 values ("billion
+    laughs"): loading it is cheap but anything that walks it (validation, a dump, an error
+    message) is not. Shared containers are counted once per use, in time linear in the
+    number of distinct containers; a recursive structure counts as over the limit.
+    """
+    sizes: dict[int, int] = {}
+
+    def size(obj: Any) -> int:
+        if not isinstance(obj, (dict, list)):
+            return 1
+        key = id(obj)
+        if key in sizes:
+            return sizes[key]
+        sizes[key] = limit + 1  # seen again before it is finished: a cycle
+        items = [*obj.keys(), *obj.values()] if isinstance(obj, dict) else obj
+        total = 1
+        for item in items:
+            total += size(item)
+            if total > limit:
+                break
+        sizes[key] = total
+        return total
+
+    return size(data)
+
+
+def parse_yaml(text: str, where: str) -> Any:
+    """YAML text to Python values; duplicate keys and alias bombs are ConfigErrors.
+
+    Other YAML syntax errors propagate as :class:`yaml.YAMLError` for the caller to place.
+    """
+    try:
+        data = yaml.load(text, Loader=_ConfigLoader)  # noqa: S506 - a SafeLoader subclass
+    except _DuplicateKey as exc:
+        raise ConfigError(
+            f"duplicate key {excerpt(exc.key)} in {where} at line {exc.line}: YAML would keep "
+            "only the last value. Give each key once."
+        ) from None
+    except RecursionError:
+        raise ConfigError(f"{where} is nested too deeply to be a configuration.") from None
+    try:
+        too_big = expanded_size(data) > MAX_YAML_NODES
+    except RecursionError:
+        too_big = True
+    if too_big:
+        raise ConfigError(
+            f"{where} expands to more than {MAX_YAML_NODES:,} values (YAML anchors and aliases "
+            "that repeat each other); a configuration is far smaller. Remove the aliases."
+        )
+    return data
+
+
 def load_yaml(path: Path) -> dict[str, Any]:
+    """A YAML file holding a mapping; every problem is a ConfigError naming ``path``."""
+    path = Path(path)
     if not path.exists():
         raise ConfigError(f"config file {path} does not exist.")
+    if path.is_dir():
+        raise ConfigError(f"config file {path} is a directory, not a YAML file.")
     try:
-        data = yaml.safe_load(path.read_text())
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{path} is not UTF-8 text (byte {exc.start} is 0x{exc.object[exc.start]:02x}); "
+            "YAML files must be UTF-8."
+        ) from None
+    except OSError as exc:
+        raise ConfigError(f"{path} cannot be read ({exc.strerror or exc}).") from None
+    try:
+        data = parse_yaml(text, str(path))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise ConfigError(
-            f"malformed YAML in {path}{at}: {getattr(exc, 'problem', exc)}."
+            f"malformed YAML in {path}{at}: {getattr(exc, 'problem', None) or excerpt(str(exc))}."
         ) from None
     if data is None:
         return {}
@@ -123,7 +269,7 @@ def parse_set(item: str) -> tuple[list[str], Any]:
     if not path:
         raise ConfigError(f"--set '{item}' has an empty path.")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = parse_yaml(raw, f"--set {key.strip()}") if raw.strip() else ""
     except yaml.YAMLError:
         value = raw
     if isinstance(value, str):
@@ -191,7 +337,7 @@ def validate_params(kind: str, name: str, cls: type, params: dict, where: str) -
                 msg = "unknown parameter" + (f"; did you mean '{close[0]}'?" if close else "")
                 msg += f" Allowed: {', '.join(allowed) or 'none'}"
             elif "input" in err and loc:
-                msg += f" (got {err['input']!r})"
+                msg += f" (got {excerpt(err['input'])})"
             msg = msg.removeprefix("Value error, ")
             path = f"{section}.params.{loc}" if loc else f"{section}.params"
             parts.append(f"{path}: {msg}")

@@ -6,6 +6,11 @@ Exit codes: 0 ok, 1 runtime failure, 2 usage, 3 config / input, 4 plugin, 5 a cl
 
 from __future__ import annotations
 
+import reprlib
+from typing import Any
+
+EXCERPT_CHARS = 80
+
 
 class SprlError(Exception):
     """Base of the errors users see; ``exit_code`` is what ``sprl`` exits with."""
@@ -52,3 +57,24 @@ class Interrupted(SprlError):
     """Ctrl-C / SIGINT: the last checkpoint stands (exit 130)."""
 
     exit_code = 130
+
+
+# Bounded in depth and width, so even a YAML alias bomb shows in constant time and space.
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxset = _REPR.maxdict = 4
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = 40
+
+
+def excerpt(value: Any, limit: int = EXCERPT_CHARS) -> str:
+    """A repr of ``value`` of at most ``limit`` characters, for error messages.
+
+    Error messages quote the bad value; a full ``repr`` of a huge (or alias-expanded) input
+    would make the error path itself hang, so nested containers are cut at a few items and
+    levels, and the text at ``limit`` characters.
+    """
+    try:
+        text = _REPR.repr(value)
+    except Exception:  # a value whose __repr__ fails must not turn one error into another
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."

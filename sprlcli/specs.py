@@ -24,11 +24,13 @@ from typing import Any, Literal, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from sprlcli.config import RunConfig, deep_merge, load_yaml
-from sprlcli.errors import ConfigError
+from sprlcli.config import Int, RunConfig, deep_merge, load_yaml
+from sprlcli.errors import ConfigError, UsageError, excerpt
 
 REPRODUCTIONS_ENV = "SPRL_REPRODUCTIONS"
 REQUIRED_PROFILES = ("paper",)
+# The paper uses 5 to 20 seeds; more than this is a typo that would plan millions of runs.
+MAX_SEEDS = 10_000
 
 
 class _Strict(BaseModel):
@@ -42,6 +44,8 @@ def _seed_list(v: Any) -> Any:
     if isinstance(v, int):
         if v < 1:
             raise ValueError("a seed count must be at least 1")
+        if v > MAX_SEEDS:
+            raise ValueError(f"a seed count must be at most {MAX_SEEDS:,}")
         return list(range(v))
     return v
 
@@ -79,14 +83,14 @@ class AgentSpec(_Strict):
 class TrainSpec(_Strict):
     """The budget of every run (RunConfig.train without the seed)."""
 
-    iterations: int = Field(ge=1)
-    steps_per_iteration: int = Field(ge=1, description="n_step")
-    n_offset: int = Field(ge=0)
-    n_envs: int = Field(8, ge=1)
-    eval_every: int = Field(5, ge=0)
-    eval_episodes: int = Field(ge=1)
-    checkpoint_every: int = Field(1, ge=1)
-    threads: int = Field(1, ge=1)
+    iterations: Int = Field(ge=1)
+    steps_per_iteration: Int = Field(ge=1, description="n_step")
+    n_offset: Int = Field(ge=0)
+    n_envs: Int = Field(8, ge=1)
+    eval_every: Int = Field(5, ge=0)
+    eval_episodes: Int = Field(ge=1)
+    checkpoint_every: Int = Field(1, ge=1)
+    threads: Int = Field(1, ge=1)
     device: str = "cpu"
 
 
@@ -94,14 +98,14 @@ class ProfileSpec(_Strict):
     """Overrides of the spec for a smaller (or the full) budget."""
 
     description: str = ""
-    iterations: int | None = Field(None, ge=1)
-    steps_per_iteration: int | None = Field(None, ge=1)
-    n_offset: int | None = Field(None, ge=0)
-    n_envs: int | None = Field(None, ge=1)
-    eval_every: int | None = Field(None, ge=0)
-    eval_episodes: int | None = Field(None, ge=1)
-    checkpoint_every: int | None = Field(None, ge=1)
-    seeds: list[int] | None = None
+    iterations: Int | None = Field(None, ge=1)
+    steps_per_iteration: Int | None = Field(None, ge=1)
+    n_offset: Int | None = Field(None, ge=0)
+    n_envs: Int | None = Field(None, ge=1)
+    eval_every: Int | None = Field(None, ge=0)
+    eval_episodes: Int | None = Field(None, ge=1)
+    checkpoint_every: Int | None = Field(None, ge=1)
+    seeds: list[Int] | None = None
     curricula: list[str] | None = Field(None, description="subset of the spec's curricula")
     targets: list[str] | None = Field(None, description="subset of the spec's targets")
     agent_params: dict[str, Any] = Field(default_factory=dict, description="merged into agent")
@@ -133,7 +137,7 @@ METRIC_COLUMN = (
 
 class EvaluationSpec(_Strict):
     metric: str = Field(description="metrics.csv column compared (e.g. eval_discounted_return)")
-    final_last: int = Field(
+    final_last: Int = Field(
         3, ge=1, description="final value = mean over the last K evaluations of a run"
     )
     extra_metrics: list[str] = Field(
@@ -240,7 +244,7 @@ class Spec(_Strict):
     targets: list[TargetSpec] = Field(min_length=1)
     agent: AgentSpec
     curricula: dict[str, dict[str, Any]] = Field(min_length=1)
-    seeds: list[int]
+    seeds: list[Int]
     train: TrainSpec
     evaluation: EvaluationSpec
     profiles: dict[str, ProfileSpec]
@@ -316,7 +320,7 @@ def format_spec_errors(exc: ValidationError, file: str) -> str:
         elif err["type"] == "missing":
             msg = "required key missing"
         elif "input" in err and err["type"] not in ("value_error",):
-            msg += f" (got {err['input']!r})"
+            msg += f" (got {excerpt(err['input'])})"
         parts.append(f"{_yaml_path(loc)}: {msg}")
     return f"invalid reproduction spec {file}: " + "; ".join(parts) + "."
 
@@ -446,8 +450,12 @@ class RunSpec:
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``'0-2'`` -> [0, 1, 2]; ``'0,3,5-6'`` -> [0, 3, 5, 6]."""
-    seeds: list[int] = []
+    """``'0-2'`` -> [0, 1, 2]; ``'0,3,5-6'`` -> [0, 3, 5, 6] (first occurrence order).
+
+    At most :data:`MAX_SEEDS` seeds: a range is measured before it is expanded, so
+    ``0-100000000`` is refused at once instead of being built.
+    """
+    seeds: dict[int, None] = {}  # an ordered set: de-duplication stays linear
     for part in text.split(","):
         part = part.strip()
         if not part:
@@ -455,27 +463,44 @@ def parse_seeds(text: str) -> list[int]:
         m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
         if not m:
             raise ConfigError(
-                f"--seeds '{text}': '{part}' is not a seed or a range (use e.g. 0-2 or 0,3,5-6)."
+                f"--seeds {excerpt(text)}: {excerpt(part)} is not a seed or a range (use e.g. "
+                "0-2 or 0,3,5-6)."
             )
         lo = int(m.group(1))
         hi = int(m.group(2)) if m.group(2) is not None else lo
         if hi < lo:
-            raise ConfigError(f"--seeds '{text}': the range {part} is empty.")
-        seeds.extend(s for s in range(lo, hi + 1) if s not in seeds)
+            raise ConfigError(f"--seeds {excerpt(text)}: the range {excerpt(part)} is empty.")
+        if hi - lo + 1 > MAX_SEEDS:
+            raise _too_many_seeds(text)
+        seeds.update(dict.fromkeys(range(lo, hi + 1)))
+        if len(seeds) > MAX_SEEDS:
+            raise _too_many_seeds(text)
     if not seeds:
-        raise ConfigError(f"--seeds '{text}' names no seed.")
-    return seeds
+        raise ConfigError(f"--seeds {excerpt(text)} names no seed.")
+    return list(seeds)
+
+
+def _too_many_seeds(text: str) -> ConfigError:
+    return ConfigError(
+        f"--seeds {excerpt(text)} names more than {MAX_SEEDS:,} seeds; the paper uses 5 to 20. "
+        "Give a smaller range."
+    )
 
 
 def parse_only(text: str, spec: Spec, profile: str) -> list[str]:
     names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise UsageError(
+            f"--only {excerpt(text)} names no curriculum; give one or more, comma separated "
+            f"(e.g. --only {next(iter(spec.curricula), 'wb_sprl')})."
+        )
     allowed = list(spec.curricula)
     for n in names:
         if n not in spec.curricula:
             close = difflib.get_close_matches(n, allowed, n=1)
             hint = f" Did you mean '{close[0]}'?" if close else ""
             raise ConfigError(
-                f"--only: spec '{spec.name}' has no curriculum '{n}'.{hint} "
+                f"--only: spec '{spec.name}' has no curriculum {excerpt(n)}.{hint} "
                 f"Allowed: {', '.join(allowed)}."
             )
     return names
