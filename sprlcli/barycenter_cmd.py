@@ -27,6 +27,7 @@ from sprlcli.particles_io import (
     ParticleSet,
     check_output_path,
     check_same_dimension,
+    check_writable,
     read_particles,
     umask_mode,
     write_particles,
@@ -34,6 +35,8 @@ from sprlcli.particles_io import (
 
 PLOT_FORMATS = (".png", ".pdf", ".svg")
 WEIGHT_SUM_TOL = 1e-6
+# More barycenter particles than this would not fit the OT solvers' memory anyway.
+MAX_PARTICLES = 10**7
 
 
 def _is_float(token: str) -> bool:
@@ -152,10 +155,7 @@ def check_output_path_plot(path: Path, overwrite: bool) -> None:
             f"Plot file '{path}': unknown extension {path.suffix!r}; use one of "
             f"{', '.join(PLOT_FORMATS)}."
         )
-    if not path.parent.is_dir():
-        raise ConfigError(f"Plot file '{path}': the folder '{path.parent}' does not exist.")
-    if path.exists() and not overwrite:
-        raise ConfigError(f"Plot file '{path}' already exists; pass --overwrite to replace it.")
+    check_writable(path, "Plot file", overwrite)
 
 
 def _render_table(report: dict[str, Any]) -> None:
@@ -247,6 +247,11 @@ def barycenter(
         raise UsageError(f"barycenter needs at least two input files, got {len(inputs)}.")
     if backend not in sot.BACKENDS:
         raise UsageError(f"--backend must be one of {', '.join(sot.BACKENDS)}, got {backend!r}.")
+    if n is not None and n > MAX_PARTICLES:
+        raise ConfigError(
+            f"--n {n}: at most {MAX_PARTICLES:,} barycenter particles (the OT solvers hold "
+            "n x n costs or n-particle kernels in memory)."
+        )
     w = check_weights(weights, len(inputs))
     sets = [read_particles(p) for p in inputs]
     d = check_same_dimension(sets)

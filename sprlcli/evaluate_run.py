@@ -7,8 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from sprlcli import config as cfgmod
-from sprlcli.errors import ConfigError
+from sprlcli.errors import ConfigError, excerpt
 from sprlcli.evaluation import evaluate
 from sprlcli.runs import RunDir
 from sprlcli.training import Session
@@ -19,17 +18,17 @@ def evaluate_run(
 ) -> dict[str, Any]:
     """Metrics per target (the run's target first, then the env's extra targets)."""
     run = RunDir.open(run_dir)
-    cfg = cfgmod.validate(cfgmod.load_yaml(run.config_path), str(run.config_path))
+    cfg = run.read_config()
     cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"n_envs": 1})})
     session = Session.build(cfg)
     try:
         ckpt = run.latest_checkpoint()
         # A run that is not complete (e.g. being extended) has no current final model.
         if run.final_model.exists() and run.is_complete and not use_checkpoint:
-            session.agent.load(str(run.final_model))
+            _load(session, run.final_model)
             model = "final model"
         elif ckpt is not None:
-            session.agent.load(str(ckpt / "agent.zip"))
+            _load(session, ckpt / "agent.zip")
             model = f"checkpoint {ckpt.name}"
         else:
             raise ConfigError(f"{run_dir} has no final model and no checkpoint to evaluate.")
@@ -50,3 +49,14 @@ def evaluate_run(
         return results
     finally:
         session.vec.close()
+
+
+def _load(session: Session, path: Path) -> None:
+    try:
+        session.agent.load(str(path))
+    except Exception as exc:  # truncated or foreign zip: name the file instead of crashing
+        raise ConfigError(
+            f"{path} cannot be loaded as the run's agent ({type(exc).__name__}: "
+            f"{excerpt(str(exc))}). Evaluate a checkpoint instead with --checkpoint, or train "
+            "the run again."
+        ) from None

@@ -9,30 +9,40 @@ so those files are valid inputs as they are. Any other key in an ``.npz`` is ign
 - ``.csv``: comma-separated numbers, one particle a row, with or without a header row; a
   header column named ``weight`` or ``weights`` holds the particle masses.
 
-Pickles are never loaded (``allow_pickle=False``). Every problem raises
-:class:`sprlcli.errors.ConfigError` (exit code 3) with one paragraph naming the file.
-Writes are atomic: a temporary file in the target directory, then ``os.replace``.
+Pickles are never loaded (``allow_pickle=False``). An array's header is read first, so an
+object array (a pickle), a file of the other format, or a header that announces more data
+than the file holds (truncated, or hostile: (1e11, 2) in a few bytes) is refused before
+anything is allocated. Every problem raises :class:`sprlcli.errors.ConfigError` (exit code 3)
+with one paragraph naming the file. Output paths are checked (extension, folder exists and is
+writable, not a directory) before any work. Writes are atomic: a temporary file in the target
+directory, then ``os.replace``.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import math
 import os
 import tempfile
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
-from sprlcli.errors import ConfigError
+from sprlcli.errors import ConfigError, excerpt
 
 FORMATS = (".npy", ".npz", ".csv")
 WEIGHT_COLUMNS = ("weight", "weights")
 # Masses written as float64 and normalised may be off by rounding; more is a real mistake.
 WEIGHT_SUM_TOL = 1e-6
+# W2 squares distances: beyond ~1e154 they overflow float64 (inf), so larger values are refused.
+MAX_ABS_VALUE = 1e150
+NPY_MAGIC = b"\x93NUMPY"
+ZIP_MAGIC = b"PK\x03\x04"
 
 
 @dataclass(frozen=True)
@@ -70,47 +80,89 @@ def _numeric(arr: np.ndarray, path: Path, what: str) -> np.ndarray:
     return np.asarray(arr, dtype=np.float64)
 
 
-def _load_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+def _magic(path: Path) -> bytes:
     try:
-        arr = np.load(path, allow_pickle=False)
-    except ValueError as exc:
+        with path.open("rb") as fh:
+            return fh.read(6)
+    except OSError as exc:
+        raise _fail(path, f"cannot be read ({exc.strerror or exc}).") from None
+
+
+def _check_header(fh: IO[bytes], size: int, path: Path, what: str) -> None:
+    """Refuse an array before numpy allocates it: a pickle, or more data than there is.
+
+    ``fh`` is at the start of a .npy stream of ``size`` bytes (a file, or an .npz member).
+    """
+    fmt = np.lib.format
+    try:
+        version = fmt.read_magic(fh)
+        if version == (1, 0):
+            shape, _, dtype = fmt.read_array_header_1_0(fh)
+        elif version == (2, 0):
+            shape, _, dtype = fmt.read_array_header_2_0(fh)
+        else:
+            return  # a newer format: numpy's own checks apply
+    except (ValueError, EOFError, OSError) as exc:
+        raise _fail(path, f"{what} is not a readable .npy array ({excerpt(str(exc))}).") from None
+    if dtype.hasobject:
         raise _fail(
             path,
-            f"cannot be read without unpickling ({exc}); object arrays and pickles are "
-            "refused for safety, save a plain numeric (N, d) array instead.",
-        ) from None
-    except (OSError, EOFError) as exc:
-        raise _fail(path, f"is not a readable .npy file ({exc}).") from None
-    if isinstance(arr, np.lib.npyio.NpzFile):
-        arr.close()
+            f"{what} holds Python objects (dtype {dtype}), which only unpickling could read; "
+            "pickles are refused for safety, save a plain numeric (N, d) array instead.",
+        )
+    need = math.prod(shape) * dtype.itemsize
+    have = size - fh.tell()
+    if need > have:
+        raise _fail(
+            path,
+            f"{what} is truncated or damaged: its header announces a {dtype} array of shape "
+            f"{excerpt(shape)} ({need:,} bytes) but only {max(have, 0):,} bytes follow.",
+        )
+
+
+def _load_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    magic = _magic(path)
+    if magic.startswith(ZIP_MAGIC):
         raise _fail(path, "is an .npz archive with a .npy name; rename it to .npz.")
+    if not magic.startswith(NPY_MAGIC):
+        raise _fail(path, "is not a .npy file (it does not start with numpy's header).")
+    try:
+        with path.open("rb") as fh:
+            _check_header(fh, path.stat().st_size, path, "the array")
+        arr = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise _fail(path, f"is not a readable .npy file ({excerpt(str(exc))}).") from None
     return _numeric(arr, path, "the array"), None
 
 
 def _load_npz(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    magic = _magic(path)
+    if magic.startswith(NPY_MAGIC):
+        raise _fail(path, "is a single .npy array with an .npz name; rename it to .npy.")
+    if not magic.startswith(ZIP_MAGIC):
+        raise _fail(path, "is not an .npz archive (it is not a zip file).")
     try:
+        with zipfile.ZipFile(path) as zf:
+            members = {info.filename: info for info in zf.infolist()}
+            for key in ("particles", "weights"):
+                info = members.get(f"{key}.npy")
+                if info is not None:
+                    with zf.open(info) as fh:
+                        _check_header(fh, info.file_size, path, f"'{key}'")
         with np.load(path, allow_pickle=False) as data:
-            if not isinstance(data, np.lib.npyio.NpzFile):
-                raise _fail(path, "is a single .npy array with an .npz name; rename it to .npy.")
             if "particles" not in data.files:
                 keys = ", ".join(data.files) or "none"
                 raise _fail(
                     path,
-                    f"has no array named 'particles' (keys: {keys}); save it with "
+                    f"has no array named 'particles' (keys: {excerpt(keys)}); save it with "
                     "np.savez(path, particles=..., weights=...).",
                 )
             particles = _numeric(data["particles"], path, "'particles'")
             weights = None
             if "weights" in data.files:
                 weights = _numeric(data["weights"], path, "'weights'")
-    except ValueError as exc:
-        raise _fail(
-            path,
-            f"holds an array that cannot be read without unpickling ({exc}); object "
-            "arrays and pickles are refused for safety.",
-        ) from None
-    except (OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise _fail(path, f"is not a readable .npz archive ({exc}).") from None
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise _fail(path, f"is not a readable .npz archive ({excerpt(str(exc))}).") from None
     return particles, weights
 
 
@@ -175,9 +227,22 @@ def _validate(path: Path, particles: np.ndarray, weights: np.ndarray | None) -> 
             f"contains NaN or infinite values ({int(bad.sum())} of them, the first in row "
             f"{row + 1}); remove or fix them.",
         )
+    biggest = float(np.abs(particles).max())
+    if biggest > MAX_ABS_VALUE:
+        raise _fail(
+            path,
+            f"holds values as large as {biggest:.3g}; squared distances between such "
+            f"particles overflow float64, so values beyond {MAX_ABS_VALUE:g} are refused. "
+            "Rescale the contexts.",
+        )
     if weights is not None:
-        weights = np.asarray(weights, dtype=np.float64).reshape(-1)
+        weights = np.asarray(weights, dtype=np.float64)
         n = particles.shape[0]
+        if weights.ndim != 1:
+            raise _fail(
+                path,
+                f"has weights of shape {weights.shape}; expected one weight per particle, ({n},).",
+            )
         if weights.shape[0] != n:
             raise _fail(path, f"has {weights.shape[0]} weights for {n} particles.")
         if not np.all(np.isfinite(weights)):
@@ -236,11 +301,21 @@ def check_output_path(
             f"Output file '{path}': the result has non-uniform particle weights, which .npy "
             "cannot store; write .npz or .csv instead."
         )
-    if not path.parent.is_dir():
-        raise ConfigError(f"Output file '{path}': the folder '{path.parent}' does not exist.")
-    if path.exists() and not overwrite:
-        raise ConfigError(f"Output file '{path}' already exists; pass --overwrite to replace it.")
+    check_writable(path, "Output file", overwrite)
     return path
+
+
+def check_writable(path: Path, what: str, overwrite: bool) -> None:
+    """Refuse, before any work, an output that could not be written (or would replace one)."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise ConfigError(f"{what} '{path}': the folder '{path.parent}' does not exist.")
+    if path.is_dir():
+        raise ConfigError(f"{what} '{path}' is a directory; give a file name.")
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what} '{path}': the folder '{path.parent}' is not writable.")
+    if path.exists() and not overwrite:
+        raise ConfigError(f"{what} '{path}' already exists; pass --overwrite to replace it.")
 
 
 def umask_mode() -> int:

@@ -12,8 +12,11 @@ from __future__ import annotations
 import contextlib
 import difflib
 import inspect
+import math
 import os
 from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -23,7 +26,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sprlcli.api import API_VERSION, Agent, AgentContext, PluginParams
-from sprlcli.errors import TrainingDiverged
+from sprlcli.errors import TrainingDiverged, excerpt
 
 ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
     "tanh": torch.nn.Tanh,
@@ -54,13 +57,108 @@ def _check_value(algo: type[BaseAlgorithm], name: str, value: Any) -> Any:
     except Exception:  # hints pydantic cannot express (SB3 classes) are not checked
         return value
     try:
-        coerced = adapter.validate_python(value, strict=False)
+        # Lax mode would read `n_epochs: true` as 1; a boolean must match a bool hint as is.
+        coerced = adapter.validate_python(value, strict=isinstance(value, bool))
     except ValidationError as exc:
         raise ValueError(
-            f"{name}={value!r} is not a valid {hint}: {exc.errors()[0]['msg']}"
+            f"{name}={excerpt(value)} is not a valid {hint}: {exc.errors()[0]['msg']}"
         ) from None
     # Keep callables (schedules) and containers as given; take coerced scalars.
     return coerced if isinstance(coerced, (int, float, str, bool)) else value
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric SB3 parameter may take: ``low`` < / <= value <= ``high``."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    also: tuple[float, ...] = ()  # special values SB3 gives a meaning (gradient_steps=-1)
+
+    def describe(self) -> str:
+        parts = []
+        if self.low is not None:
+            parts.append(f"{'>' if self.low_open else '>='} {self.low:g}")
+        if self.high is not None:
+            parts.append(f"<= {self.high:g}")
+        text = " and ".join(parts) or "finite"
+        return text + "".join(f" (or {a:g})" for a in self.also)
+
+    def holds(self, value: float) -> bool:
+        if value in self.also:
+            return True
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return False
+        return self.high is None or value <= self.high
+
+
+# What SB3 and torch need of each parameter. SB3 asserts only a few of these, some only when
+# training starts (after the run directory exists), and accepts the rest silently (gamma=2,
+# n_epochs=0, clip_range=-0.2 train nonsense); torch's Adam refuses a negative or NaN rate.
+PARAM_RANGES: dict[str, Range] = {
+    "learning_rate": Range(0.0),
+    "n_steps": Range(1),
+    "batch_size": Range(1),
+    "n_epochs": Range(1),
+    "gamma": Range(0.0, 1.0),
+    "gae_lambda": Range(0.0, 1.0),
+    "clip_range": Range(0.0, low_open=True),
+    "clip_range_vf": Range(0.0, low_open=True),
+    "max_grad_norm": Range(0.0, low_open=True),
+    "target_kl": Range(0.0, low_open=True),
+    "stats_window_size": Range(1),
+    "buffer_size": Range(1),
+    "learning_starts": Range(0),
+    "tau": Range(0.0, 1.0),
+    "train_freq": Range(1),
+    "gradient_steps": Range(1, also=(-1,)),
+    "target_update_interval": Range(1),
+    "sde_sample_freq": Range(1, also=(-1,)),
+}
+
+
+def check_ranges(name: str, value: Any) -> None:
+    """ValueError naming ``name`` when a numeric value is non-finite or outside its range.
+
+    Schedules, strings ('auto' entropy) and None are SB3's to interpret and pass unchecked.
+    """
+    if name == "train_freq" and isinstance(value, (list, tuple)) and value:
+        value = value[0]  # (frequency, unit)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return
+    rng = PARAM_RANGES.get(name, Range())
+    if not math.isfinite(value) or not rng.holds(value):
+        raise ValueError(f"{name}={excerpt(value)} is out of range: it must be {rng.describe()}")
+
+
+def check_tensorboard_log(value: Any) -> None:
+    """SB3 creates the folder when training starts; check now that it can."""
+    if value is None:
+        return
+    path = Path(str(value)).expanduser()
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(
+            f"tensorboard_log={excerpt(str(value))}: {probe} is not a writable folder, so SB3 "
+            "could not create its logs there"
+        )
+
+
+def check_net_arch(net_arch: Any) -> None:
+    """A list of positive layer widths, or a dict of such lists (pi / vf / qf)."""
+    layers = net_arch.values() if isinstance(net_arch, dict) else [net_arch]
+    for widths in layers:
+        ok = isinstance(widths, (list, tuple)) and all(
+            isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths
+        )
+        if not ok:
+            raise ValueError(
+                f"policy_kwargs.net_arch={excerpt(net_arch)}: give hidden layer widths as "
+                "positive integers, e.g. [128, 128] or {pi: [64], vf: [64]}"
+            )
 
 
 class SB3Params(PluginParams):
@@ -80,8 +178,11 @@ class SB3Params(PluginParams):
                     f"unknown parameter '{key}' of {self.algo.__name__}{hint} "
                     f"Allowed: {', '.join(sorted(allowed))}"
                 )
-            self.model_extra[key] = _check_value(self.algo, key, value)
-        build_policy_kwargs((self.model_extra or {}).get("policy_kwargs"))  # names must resolve
+            value = self.model_extra[key] = _check_value(self.algo, key, value)
+            check_ranges(key, value)
+        extra = self.model_extra or {}
+        check_tensorboard_log(extra.get("tensorboard_log"))
+        build_policy_kwargs(extra.get("policy_kwargs"))  # names must resolve
         return self
 
 
@@ -107,6 +208,7 @@ def build_policy_kwargs(
     """
     kw = dict(DEFAULT_POLICY_KWARGS)
     kw.update(raw or {})
+    check_net_arch(kw.get("net_arch"))
     if "optimizer_class" not in kw:
         given = kw.get("optimizer_kwargs")
         opt = dict(default_optimizer_kwargs or {}) if given is None else dict(given)
