@@ -120,6 +120,20 @@ class BatchEnv(abc.ABC):
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release simulator resources."""
 
+    def rng_state(self) -> Any:
+        """Optional: the state of the batch's own noise generator, for checkpoints.
+
+        A checkpoint keeps it and a resume hands it to :meth:`set_rng_state`, so the env noise
+        after a resume continues the stream instead of restarting it from the seed. ``None``
+        (the default) means nothing to keep: such envs, ``GymBatchEnv`` included, restart
+        their noise from the seed on a resume. Simulator states are never checkpointed; the
+        episodes in flight are restarted either way.
+        """
+        return None
+
+    def set_rng_state(self, state: Any) -> None:  # noqa: B027 - optional hook
+        """Optional: restore what :meth:`rng_state` returned."""
+
 
 class GymBatchEnv(BatchEnv):
     """A :class:`BatchEnv` over a list of gymnasium envs (one per slot).

@@ -1,9 +1,10 @@
 """Continuing a run directory (``sprl train --resume RUN [--iterations N]``).
 
-Everything that can fail is checked before anything is written: the saved config must still
-resolve (its plugins load), the last checkpoint must load into a freshly built session, and an
-extension must not ask for fewer iterations than are done. Only then is the config rewritten
-(for an extension), the stale final model removed, and the resume recorded in ``meta.json``.
+Everything that can fail is checked before anything is written: the run is locked (one writer
+at a time), the saved config must still resolve (its plugins load), the last checkpoint must
+load into a freshly built session, and an extension must not ask for fewer iterations than are
+done (nor zero). Only then is the config rewritten (for an extension), the stale final model
+and any temporaries a kill left removed, and the resume recorded in ``meta.json``.
 
 A resumed run continues the same curves (iteration numbers, env steps, metrics rows, the
 curriculum's state and RNG, the agent's weights, optimiser, step counter and replay buffer), but
@@ -27,16 +28,36 @@ from sprlcli.training import Session
 def prepare_resume(
     path, iterations: int | None, argv: list[str]
 ) -> tuple[RunDir, RunConfig, Session | None]:
-    """The run, its (possibly extended) config and a restored session (None: already complete)."""
-    run = RunDir.open(path)
+    """The run, its (possibly extended) config and a restored session (None: already complete).
+
+    The run stays locked (:meth:`RunDir.lock`) until ``run.unlock()`` or the process ends (on
+    an error it is unlocked again); ``run.notes`` says what the user should know (e.g. a
+    LATEST that pointed nowhere and was ignored).
+    """
+    run = RunDir.open(path).lock()
+    try:
+        return _prepare_locked(run, iterations, argv)
+    except BaseException:
+        run.unlock()  # nothing was written; let the next attempt (or a library caller) lock it
+        raise
+
+
+def _prepare_locked(
+    run: RunDir, iterations: int | None, argv: list[str]
+) -> tuple[RunDir, RunConfig, Session | None]:
     where = str(run.config_path)
-    raw = cfgmod.load_yaml(run.config_path)
-    cfg = cfgmod.resolve(cfgmod.validate(raw, where), where)
+    cfg = cfgmod.resolve(run.read_config(), where)
     if iterations is not None:
-        cfg = cfg.model_copy(
-            update={"train": cfg.train.model_copy(update={"iterations": iterations})}
-        )
+        data = cfg.model_dump(mode="json")
+        data["train"]["iterations"] = iterations
+        cfg = cfgmod.validate(data, "--iterations")
     ckpt = run.latest_checkpoint()
+    if ckpt is None and (run.checkpoints / "LATEST").exists():
+        # A LATEST that names nothing usable: retraining from 0 would silently drop the run.
+        raise ConfigError(
+            f"{run.notes[-1] if run.notes else 'checkpoints/LATEST is broken.'} Nothing was "
+            f"changed. Start the run again with `sprl train ... --out {run.path} --overwrite`."
+        )
     done = run.load_state(ckpt)["iteration"] if ckpt is not None else 0
     if cfg.train.iterations < done:
         raise ConfigError(
@@ -52,11 +73,13 @@ def prepare_resume(
         atomic_write_text(run.config_path, cfgmod.to_yaml(cfg))
     (run.path / "COMPLETE").unlink(missing_ok=True)
     shutil.rmtree(run.final_model.parent, ignore_errors=True)
-    _record_resume(run, argv, done)
+    run.remove_temporaries()
+    record_resume(run, argv, done)
     return run, cfg, session
 
 
-def _record_resume(run: RunDir, argv: list[str], done: int) -> None:
+def record_resume(run: RunDir, argv: list[str], done: int) -> None:
+    """Append this resume (command, iteration, package versions and changes) to meta.json."""
     meta_path = run.path / "meta.json"
     try:
         meta = json.loads(meta_path.read_text())

@@ -15,7 +15,13 @@ Layout::
 
 A checkpoint directory is built under a temporary name and renamed into place, and LATEST is
 replaced atomically, so a run killed at any moment resumes from its last whole iteration.
+Temporaries a kill left behind (``checkpoints/.iter_*``, ``.*.tmp``) are removed by the next
+checkpoint or resume. LATEST must name a checkpoint of this run (``iter_NNNNN``); a missing,
+garbage or dangling LATEST falls back to the newest whole checkpoint, with a note.
 Checkpoints are pickles of this run's own state: load only run directories you trust.
+
+One process writes a run at a time: ``sprl train``, ``--resume`` and ``sprl reproduce``'s
+workers hold an exclusive ``flock`` on the run directory itself (:meth:`RunDir.lock`).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import json
 import os
 import pickle
 import platform
+import re
 import shutil
 import sys
 import tempfile
@@ -37,8 +44,13 @@ from typing import Any
 
 import numpy as np
 
-from sprlcli.config import RunConfig, to_yaml
-from sprlcli.errors import ConfigError
+from sprlcli.config import RunConfig, load_yaml, to_yaml, validate
+from sprlcli.errors import ConfigError, excerpt
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: runs are not locked
+    fcntl = None  # type: ignore[assignment]
 
 VERSIONED_PACKAGES = (
     "sprl",
@@ -54,6 +66,9 @@ VERSIONED_PACKAGES = (
     "scikit-learn",
 )
 KEEP_CHECKPOINTS = 2
+CHECKPOINT_NAME = re.compile(r"iter_\d{5,}")
+# What every checkpoint's state.pkl holds (Session.state); anything else is not a checkpoint.
+STATE_KEYS = ("iteration", "curriculum", "rows", "updates", "torch_rng", "env_steps")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -102,6 +117,9 @@ class RunDir:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        # Things worth telling the user (e.g. a LATEST that had to be ignored), once each.
+        self.notes: list[str] = []
+        self._lock_fd: int | None = None
 
     # -- creation -------------------------------------------------------------------------------
 
@@ -136,31 +154,50 @@ class RunDir:
             )
 
     @classmethod
-    def create(cls, path: Path, cfg: RunConfig, argv: list[str], overwrite: bool = False) -> RunDir:
-        """A new run directory at ``path`` (``check_free`` says what ``overwrite`` replaces)."""
+    def create(
+        cls,
+        path: Path,
+        cfg: RunConfig,
+        argv: list[str],
+        overwrite: bool = False,
+        lock: bool = False,
+    ) -> RunDir:
+        """A new run directory at ``path`` (``check_free`` says what ``overwrite`` replaces).
+
+        With ``lock`` the directory is locked (:meth:`lock`) before anything in it changes and
+        stays locked until :meth:`unlock` or the process ends.
+        """
         path = Path(path)
         cls.check_free(path, overwrite)
-        if path.exists() and any(path.iterdir()):
-            shutil.rmtree(path)
-        return cls._populate(path, cfg, argv)
+        path.mkdir(parents=True, exist_ok=True)
+        run = cls(path)
+        if lock:
+            run.lock()
+            cls.check_free(path, overwrite)  # again: another process may have got here first
+        return run.reset(cfg, argv)
 
     @classmethod
-    def recreate(cls, path: Path, cfg: RunConfig, argv: list[str]) -> RunDir:
+    def recreate(cls, path: Path, cfg: RunConfig, argv: list[str], lock: bool = False) -> RunDir:
         """Start a run of an experiment folder again from scratch.
 
         Only for ``sprl reproduce``, whose runs live at paths it derived itself inside its own
-        experiment folder: a run killed while being created may lack ``meta.json`` there.
+        experiment folder: a run killed while being created may lack ``meta.json`` there. The
+        folder is emptied rather than replaced, so a lock held on it stays valid.
         """
         path = Path(path)
-        if path.exists():
-            shutil.rmtree(path)
-        return cls._populate(path, cfg, argv)
-
-    @classmethod
-    def _populate(cls, path: Path, cfg: RunConfig, argv: list[str]) -> RunDir:
-        run = cls(path)
         path.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(run.config_path, to_yaml(cfg))
+        run = cls(path)
+        if lock:
+            run.lock()
+        return run.reset(cfg, argv)
+
+    def reset(self, cfg: RunConfig, argv: list[str]) -> RunDir:
+        """Empty the folder (keeping it, and a lock held on it) and start the run anew."""
+        _clear(self.path)
+        return self._populate(cfg, argv)
+
+    def _populate(self, cfg: RunConfig, argv: list[str]) -> RunDir:
+        atomic_write_text(self.config_path, to_yaml(cfg))
         meta = {
             "command": argv,
             "cwd": os.getcwd(),
@@ -170,15 +207,53 @@ class RunDir:
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "python": sys.executable,
         }
-        atomic_write_text(run.path / "meta.json", json.dumps(meta, indent=2))
-        return run
+        atomic_write_text(self.path / "meta.json", json.dumps(meta, indent=2))
+        return self
 
     @classmethod
     def open(cls, path: Path) -> RunDir:
         run = cls(Path(path))
-        if not run.config_path.exists():
+        if not run.config_path.is_file():
             raise ConfigError(f"{path} is not a sprl run directory (no config.yaml).")
         return run
+
+    def read_config(self) -> RunConfig:
+        """The run's stored config; an empty or invalid config.yaml is a ConfigError naming it."""
+        raw = load_yaml(self.config_path)
+        if not raw:
+            raise ConfigError(
+                f"{self.config_path} is empty; a run's config.yaml holds the resolved config "
+                "that `sprl train` wrote. Start the run again with --overwrite."
+            )
+        return validate(raw, str(self.config_path))
+
+    # -- locking --------------------------------------------------------------------------------
+
+    def lock(self) -> RunDir:
+        """Hold an exclusive lock on the run directory until :meth:`unlock` or process exit.
+
+        ``flock`` on the directory itself (no lock file to clean up, and it survives the folder
+        being emptied by ``--overwrite``). A second ``sprl train --resume`` of the same run, or
+        a ``sprl reproduce`` worker on it, fails at once instead of writing the run twice.
+        """
+        if fcntl is None or self._lock_fd is not None:
+            return self
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise ConfigError(
+                f"{self.path} is in use by another sprl process (training, resuming or "
+                "reproducing it); wait for it to finish."
+            ) from None
+        self._lock_fd = fd
+        return self
+
+    def unlock(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # closing the descriptor releases the flock
+            self._lock_fd = None
 
     # -- paths ----------------------------------------------------------------------------------
 
@@ -217,8 +292,14 @@ class RunDir:
         path = self.path / "metrics.csv"
         if not path.exists():
             return []
-        with path.open() as fh:
-            return list(csv.DictReader(fh))
+        try:
+            with path.open(encoding="utf-8", newline="") as fh:
+                return list(csv.DictReader(fh))
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise ConfigError(
+                f"{path} is not a metrics table ({type(exc).__name__}: {excerpt(str(exc))}); "
+                "sprl writes it from the run's checkpoint, so `sprl train --resume` rewrites it."
+            ) from None
 
     def write_updates(self, updates: Iterable[dict[str, Any]]) -> None:
         text = "".join(json.dumps(u, default=_json_default) + "\n" for u in updates)
@@ -243,28 +324,102 @@ class RunDir:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         atomic_write_text(self.checkpoints / "LATEST", name)
-        for old in sorted(self.checkpoints.glob("iter_*"))[:-KEEP_CHECKPOINTS]:
+        for old in self._checkpoint_dirs()[:-KEEP_CHECKPOINTS]:
             shutil.rmtree(old, ignore_errors=True)
+        self.remove_temporaries()
 
-    def latest_checkpoint(self) -> Path | None:
+    def remove_temporaries(self) -> None:
+        """Remove what a kill mid-write left: ``checkpoints/.iter_*`` and ``.*.tmp`` files.
+
+        Only the run's writer calls this (it holds the lock), so no temporary is in use.
+        """
+        for tmp in self.checkpoints.glob(".iter_*"):
+            shutil.rmtree(tmp, ignore_errors=True)
+        for folder in (self.path, self.checkpoints, self.path / "snapshots"):
+            for tmp in folder.glob(".*.tmp"):
+                tmp.unlink(missing_ok=True)
+
+    def _checkpoint_dirs(self) -> list[Path]:
+        """This run's checkpoint folders, oldest first (names only this run could have made)."""
+        if not self.checkpoints.is_dir():
+            return []
+        found = [p for p in self.checkpoints.iterdir() if CHECKPOINT_NAME.fullmatch(p.name)]
+        return sorted(found, key=lambda p: int(p.name.removeprefix("iter_")))
+
+    def _is_whole(self, checkpoint: Path) -> bool:
+        """A checkpoint folder inside this run (not a link out of it) with both of its files."""
+        try:
+            inside = checkpoint.resolve().parent == self.checkpoints.resolve()
+        except OSError:
+            return False
+        return (
+            inside and (checkpoint / "state.pkl").is_file() and (checkpoint / "agent.zip").is_file()
+        )
+
+    def _latest_pointer(self) -> tuple[Path | None, str | None]:
+        """LATEST's checkpoint, or (None, what is wrong with it); (None, None) without LATEST."""
         pointer = self.checkpoints / "LATEST"
         if not pointer.exists():
-            return None
-        path = self.checkpoints / pointer.read_text().strip()
-        return path if (path / "state.pkl").exists() else None
+            return None, None
+        try:
+            name = pointer.read_bytes()[:100].decode("ascii").strip()
+        except (OSError, UnicodeDecodeError):
+            return None, f"{pointer} is not readable text"
+        if not CHECKPOINT_NAME.fullmatch(name):
+            # Also what keeps LATEST from pointing outside the run (../../other/checkpoints).
+            return None, f"{pointer} holds {excerpt(name)}, not a checkpoint name (iter_NNNNN)"
+        path = self.checkpoints / name
+        if not self._is_whole(path):
+            return None, f"{pointer} names {name}, which is missing or incomplete"
+        return path, None
 
-    @staticmethod
-    def load_state(checkpoint: Path) -> dict[str, Any]:
+    def latest_checkpoint(self) -> Path | None:
+        """The checkpoint to resume from (None: none yet).
+
+        LATEST's, normally. A missing, garbage or dangling LATEST (a kill, a hand edit) falls
+        back to the newest whole ``iter_*`` folder and adds a note saying so, rather than
+        silently starting again from iteration 0.
+        """
+        path, problem = self._latest_pointer()
+        if path is not None:
+            return path
+        whole = [p for p in self._checkpoint_dirs() if self._is_whole(p)]
+        if not whole:
+            if problem:
+                self._note(f"{problem}, and no other checkpoint is whole.")
+            return None
+        if problem:
+            self._note(f"{problem}; using the newest whole checkpoint, {whole[-1].name}.")
+        return whole[-1]
+
+    def _note(self, text: str) -> None:
+        if text not in self.notes:
+            self.notes.append(text)
+
+    def older_checkpoint_hint(self, checkpoint: Path) -> str:
+        return (
+            f"Delete {checkpoint} and point {checkpoint.parent / 'LATEST'} at an older checkpoint, "
+            "or start the run again with --overwrite."
+        )
+
+    def load_state(self, checkpoint: Path) -> dict[str, Any]:
         path = checkpoint / "state.pkl"
         try:
             with path.open("rb") as fh:
-                return pickle.load(fh)
+                state = pickle.load(fh)
         except Exception as exc:  # truncated or foreign file: name it instead of crashing
             raise ConfigError(
-                f"checkpoint {path} cannot be read ({type(exc).__name__}: {exc}). Delete "
-                f"{checkpoint} and point {checkpoint.parent / 'LATEST'} at an older checkpoint, "
-                "or start the run again with --overwrite."
+                f"checkpoint {path} cannot be read ({type(exc).__name__}: {excerpt(str(exc))}). "
+                f"{self.older_checkpoint_hint(checkpoint)}"
             ) from None
+        missing = [k for k in STATE_KEYS if not isinstance(state, dict) or k not in state]
+        if missing or not isinstance(state["iteration"], int) or state["iteration"] < 0:
+            raise ConfigError(
+                f"checkpoint {path} is not a sprl checkpoint state (it lacks "
+                f"{', '.join(missing) or 'a valid iteration'}). "
+                f"{self.older_checkpoint_hint(checkpoint)}"
+            )
+        return state
 
     def mark_complete(self) -> None:
         atomic_write_text(self.path / "COMPLETE", time.strftime("%Y-%m-%dT%H:%M:%S%z"))
@@ -275,6 +430,15 @@ def is_sprl_folder(path: Path) -> bool:
     path = Path(path)
     run = (path / "config.yaml").is_file() and (path / "meta.json").is_file()
     return run or (path / "experiment.json").is_file()
+
+
+def _clear(path: Path) -> None:
+    """Remove everything inside ``path``, keeping the folder (and any lock held on it)."""
+    for child in path.iterdir():
+        if child.is_dir() and not child.is_symlink():
+            shutil.rmtree(child)
+        else:
+            child.unlink()
 
 
 def _holds_cwd(path: Path) -> bool:

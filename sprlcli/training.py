@@ -32,7 +32,7 @@ from sprlcli.api import (
     EnvPlugin,
 )
 from sprlcli.config import RunConfig
-from sprlcli.errors import ConfigError
+from sprlcli.errors import ConfigError, Interrupted, excerpt
 from sprlcli.evaluation import evaluate
 from sprlcli.runs import RunDir, save_snapshot_npz
 from sprlcli.vecenv import CurriculumVecEnv
@@ -110,7 +110,12 @@ class Session:
             return space.project(curriculum.sample(n))
 
         hook = curriculum.observe_transitions if cur_cls.needs_transitions else None
-        batch = env.make_batch(t.n_envs, streams.env)
+        try:
+            batch = env.make_batch(t.n_envs, streams.env)
+        except MemoryError:
+            raise ConfigError(
+                f"not enough memory for train.n_envs={t.n_envs} copies of env '{cfg.env.name}'."
+            ) from None
         vec = CurriculumVecEnv(
             batch,
             source,
@@ -126,7 +131,7 @@ class Session:
             n_envs=t.n_envs,
             device=t.device,
         )
-        agent = agent_cls(agent_cls.Params.model_validate(cfg.agent.params), vec, agent_ctx)
+        agent = _build_agent(agent_cls, cfg, vec, agent_ctx)
         holder["agent"] = agent
         return cls(cfg, env, curriculum, agent, vec, streams)
 
@@ -142,6 +147,8 @@ class Session:
             # SB3 shuffles PPO minibatches and samples SAC replay with numpy's global RNG.
             "numpy_global_rng": np.random.get_state(),  # noqa: NPY002 - SB3 uses it
             "env_steps": self.vec.total_steps,
+            # The env's own noise generator (point-mass substeps); None for envs without one.
+            "env_rng": getattr(self.vec.batch, "rng_state", lambda: None)(),
         }
 
     def restore(self, run: RunDir) -> bool:
@@ -152,7 +159,13 @@ class Session:
         agent_file = ckpt / "agent.zip"
         if not agent_file.exists():
             raise ConfigError(f"checkpoint {ckpt} has no agent file {agent_file.name}.")
-        self.agent.load(str(agent_file))
+        try:
+            self.agent.load(str(agent_file))
+        except Exception as exc:  # truncated or foreign zip: name the file instead of crashing
+            raise ConfigError(
+                f"checkpoint agent {agent_file} cannot be loaded ({type(exc).__name__}: "
+                f"{excerpt(str(exc))}). {run.older_checkpoint_hint(ckpt)}"
+            ) from None
         self.curriculum.load_state_dict(state["curriculum"])
         self.rows = state["rows"]
         self.updates = state["updates"]
@@ -161,6 +174,8 @@ class Session:
         torch.set_rng_state(state["torch_rng"])
         if "numpy_global_rng" in state:
             np.random.set_state(state["numpy_global_rng"])  # noqa: NPY002 - SB3 uses it
+        if state.get("env_rng") is not None:  # older checkpoints lack it
+            self.vec.batch.set_rng_state(state["env_rng"])
         return True
 
     # -- one iteration --------------------------------------------------------------------------
@@ -225,6 +240,27 @@ class Session:
         )
 
 
+def _build_agent(agent_cls: type, cfg: RunConfig, vec: CurriculumVecEnv, ctx: AgentContext) -> Any:
+    """The agent, with the errors its library raises for bad parameters as ConfigErrors.
+
+    SB3 and torch check some parameters only when the agent is built (assertions, torch's
+    optimiser ranges, array sizes); this runs before the run directory exists, so bad input
+    is reported (exit 3) with nothing written.
+    """
+    try:
+        return agent_cls(agent_cls.Params.model_validate(cfg.agent.params), vec, ctx)
+    except (ValueError, AssertionError, MemoryError) as exc:
+        why = excerpt(str(exc), 300) or type(exc).__name__
+        if isinstance(exc, MemoryError):
+            why = (
+                f"not enough memory (train.steps_per_iteration={cfg.train.steps_per_iteration}, "
+                f"train.n_envs={cfg.train.n_envs})"
+            )
+        raise ConfigError(
+            f"agent '{cfg.agent.name}' cannot be built from its parameters: {why}."
+        ) from None
+
+
 def _mean(x: np.ndarray) -> float:
     return float(np.mean(x)) if len(x) else float("nan")
 
@@ -251,6 +287,7 @@ def train(
     resume: bool = False,
     on_event: Progress | None = None,
     session: Session | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> Session:
     """Train ``cfg`` into ``run``; with ``resume`` continue from its last checkpoint.
 
@@ -258,6 +295,10 @@ def train(
     metrics row) and 'done' events for progress displays. A ``session`` already built from
     ``cfg`` may be passed (the CLI builds it before creating the run directory, so a config
     that fails to build leaves nothing on disk).
+
+    ``stop()`` is asked after every iteration; when it says True the run checkpoints (if that
+    iteration was not checkpointed already) and raises :class:`Interrupted`, so a resume
+    continues exactly there (``sprl reproduce`` stops its runs this way on Ctrl-C).
     """
     emit = on_event or (lambda kind, data: None)
     session = session or Session.build(cfg)
@@ -286,11 +327,17 @@ def train(
             row = session.run_iteration(callback)
             session.snapshot(run)
             last = session.iteration == t.iterations
-            if last or session.iteration % t.checkpoint_every == 0:
+            stopping = not last and stop is not None and stop()
+            if last or stopping or session.iteration % t.checkpoint_every == 0:
                 run.save_checkpoint(session.iteration, session.state(), session.agent.save)
                 run.write_metrics(session.rows)
                 run.write_updates(session.updates)
             emit("iteration", row)
+            if stopping:
+                raise Interrupted(
+                    f"stopped at iteration {session.iteration} of {t.iterations}; "
+                    f"{run.path} keeps its checkpoint of it."
+                )
         run.final_model.parent.mkdir(parents=True, exist_ok=True)
         session.agent.save(str(run.final_model), include_buffers=False)
         run.mark_complete()

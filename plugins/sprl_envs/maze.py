@@ -282,6 +282,13 @@ class MazeBatchEnv(BatchEnv):
             self._qpos[i], self._qvel[i] = d.qpos, d.qvel
         return make_obs(self._qpos[idx], self._qvel[idx], self.goals[idx], self.observation_space)
 
+    def rng_state(self) -> list[dict]:
+        return [r.bit_generator.state for r in self.rngs]
+
+    def set_rng_state(self, state: list[dict]) -> None:
+        for r, st in zip(self.rngs, state, strict=True):
+            r.bit_generator.state = st
+
     def step(self, actions: np.ndarray):
         ctrl = action_to_ctrl(actions, self.v_max)
         for i, d in enumerate(self.datas):

@@ -169,6 +169,12 @@ class PointMassBatch(BatchEnv):
         noise = self.rng.standard_normal((N_SUBSTEPS, self.num_envs, 2))
         return self.step_with_noise(actions, noise)
 
+    def rng_state(self) -> dict:
+        return self.rng.bit_generator.state
+
+    def set_rng_state(self, state: dict) -> None:
+        self.rng.bit_generator.state = state
+
     def step_with_noise(self, actions: np.ndarray, noise: np.ndarray):
         self.state, crashed = substeps(self.state, actions, self.contexts, noise)
         self.t += 1
