@@ -7,7 +7,20 @@ resolved config), so a run is the same wherever it executes:
 * one with a checkpoint is resumed (``train(resume=True)``);
 * one without a checkpoint (killed before its first iteration) is started again;
 * the run's stdout / stderr go to ``RUN/log.txt``; an exception is written there with its
-  traceback and returned as a ``failed`` result, so one failure never stops the others.
+  traceback and returned as a ``failed`` result, so one failure never stops the others;
+* the worker holds the run directory's lock while it writes it, and records a resume in
+  ``meta.json`` as ``sprl train --resume`` does.
+
+The local launcher keeps ``--jobs`` worker processes ('spawn') of its own rather than a
+``concurrent.futures`` pool, because it must know which run each worker holds:
+
+* a worker that dies (out of memory, SIGKILL) fails only the run it held, with a line in that
+  run's log; a fresh worker takes the next queued run, and never-started runs stay queued;
+* Ctrl-C (SIGINT to the launcher; the workers ignore SIGINT so a terminal's Ctrl-C reaches
+  only the launcher's decision): queued runs are cancelled and running ones stop after their
+  next iteration, which they checkpoint first. A second Ctrl-C terminates the workers at once.
+  Either way the launcher raises :class:`LaunchInterrupted`; every run keeps its last
+  checkpoint, so the same command later finishes only what is missing.
 
 Thread counts: every worker runs with OMP / MKL / OpenBLAS / torch threads = 1 (set in the
 environment the workers inherit, before they import numpy or torch), so ``--jobs N`` uses N
@@ -24,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import sys
 import threading
 import time
@@ -42,6 +56,7 @@ THREAD_VARS = (
 )
 LOG_NAME = "log.txt"
 POLL_S = 1.0
+DONE = ("complete", "skipped")
 
 
 @dataclass
@@ -52,15 +67,24 @@ class Task:
     path: str
     config: dict[str, Any]
     total_steps: int
+    argv: list[str] = field(default_factory=list)  # the launcher's command, for meta.json
 
     def as_dict(self) -> dict[str, Any]:
-        return {"run_id": self.run_id, "path": self.path, "config": self.config}
+        return {"run_id": self.run_id, "path": self.path, "config": self.config, "argv": self.argv}
+
+
+class LaunchInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped a launch; ``at_once``: a second Ctrl-C killed the running runs."""
+
+    def __init__(self, at_once: bool) -> None:
+        super().__init__()
+        self.at_once = at_once
 
 
 @dataclass
 class Result:
     run_id: str
-    status: str  # complete | skipped | failed
+    status: str  # complete | skipped | failed | interrupted (stopped at a checkpoint) | cancelled
     path: str
     log: str
     seconds: float = 0.0
@@ -110,12 +134,18 @@ def _single_threaded() -> None:
             interop(1)
 
 
-def run_one(task: dict[str, Any]) -> dict[str, Any]:
-    """Run (or resume, or skip) one run; never raises for a failure of the run itself."""
+def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+    """Run (or resume, or skip) one run; never raises for a failure of the run itself.
+
+    ``stop()`` True before the run starts cancels it (nothing is touched); during the run it
+    stops the run at its next iteration, checkpointed (status 'interrupted').
+    """
     _single_threaded()
     from sprlcli import config as cfgmod
+    from sprlcli.errors import Interrupted
+    from sprlcli.resume import record_resume
     from sprlcli.runs import RunDir
-    from sprlcli.training import train
+    from sprlcli.training import Session, train
 
     path = Path(task["path"])
     log = path / LOG_NAME
@@ -123,25 +153,43 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     run = RunDir(path)
     if run.is_complete:
         return Result(task["run_id"], "skipped", str(path), str(log)).as_dict()
+    if stop is not None and stop():
+        return Result(task["run_id"], "cancelled", str(path), str(log)).as_dict()
+    argv = task.get("argv") or ["sprl", "reproduce", task["run_id"]]
     resumed = False
+    status = "complete"
     try:
         cfg = cfgmod.RunConfig.model_validate(task["config"])
-        resumed = run.config_path.exists() and run.latest_checkpoint() is not None
+        path.mkdir(parents=True, exist_ok=True)
+        run.lock()
+        ckpt = run.latest_checkpoint() if run.config_path.exists() else None
+        resumed = ckpt is not None
         if not resumed:
             # Nothing worth keeping: start from scratch (this also clears an old log).
-            run = RunDir.recreate(path, cfg, ["sprl", "reproduce", task["run_id"]])
+            run.reset(cfg, argv)
         with _redirect_to(log):
             print(
                 f"[{time.strftime('%Y-%m-%dT%H:%M:%S')}] {'resume' if resumed else 'start'} "
                 f"{task['run_id']} (pid {os.getpid()})",
                 flush=True,
             )
+            for note in run.notes:
+                print(f"note: {note}", flush=True)
             try:
-                train(cfg, run, resume=resumed)
+                session = Session.build(cfg)
+                if resumed:
+                    session.restore(run)
+                    run.remove_temporaries()
+                    record_resume(run, argv, session.iteration)
+                train(cfg, run, session=session, stop=stop)
+            except Interrupted as exc:
+                print(f"[{time.strftime('%Y-%m-%dT%H:%M:%S')}] {exc.message}", flush=True)
+                status = "interrupted"
             except Exception:
                 traceback.print_exc()
                 raise
-            print(f"[{time.strftime('%Y-%m-%dT%H:%M:%S')}] complete", flush=True)
+            else:
+                print(f"[{time.strftime('%Y-%m-%dT%H:%M:%S')}] complete", flush=True)
     except Exception as exc:
         return Result(
             task["run_id"],
@@ -152,13 +200,15 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
             resumed=resumed,
             error=f"{type(exc).__name__}: {exc}",
         ).as_dict()
+    finally:
+        run.unlock()
     return Result(
-        task["run_id"], "complete", str(path), str(log), time.perf_counter() - start, resumed
+        task["run_id"], status, str(path), str(log), time.perf_counter() - start, resumed
     ).as_dict()
 
 
 def _watch_parent() -> None:
-    """Pool initializer: exit when the launcher dies, instead of training on as an orphan."""
+    """Exit when the launcher dies, instead of training on as an orphan."""
     parent = os.getppid()
 
     def watch() -> None:
@@ -168,6 +218,38 @@ def _watch_parent() -> None:
                 os._exit(1)
 
     threading.Thread(target=watch, daemon=True).start()
+
+
+STOP = "stop"  # what the launcher sends a busy worker on Ctrl-C
+
+
+def _worker_main(conn: Any, run: Callable[..., dict[str, Any]]) -> None:
+    """A local worker: run the tasks the launcher sends until it sends None (or goes away).
+
+    The stop request travels on the task pipe (no shared semaphore that an interrupted
+    launcher would leave behind): ``stop()`` reads it between iterations of the run.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the launcher's to handle
+    _watch_parent()
+    stopped = False
+
+    def stop() -> bool:
+        nonlocal stopped
+        while not stopped and conn.poll():
+            stopped = conn.recv() == STOP
+        return stopped
+
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        if task == STOP:  # arrived after the task had finished: nothing to stop
+            continue
+        stopped = False
+        conn.send(run(task, stop))
 
 
 # --------------------------------------------------------------------------- progress state
@@ -193,6 +275,7 @@ class LaunchState:
     running: set[str] = field(default_factory=set)
     steps_done: dict[str, int] = field(default_factory=dict)
     steps_at_start: dict[str, int] = field(default_factory=dict)
+    stopping: bool = False  # Ctrl-C: no new runs start, running ones stop at a checkpoint
 
     @property
     def total_steps(self) -> int:
@@ -203,7 +286,7 @@ class LaunchState:
         return sum(self.steps_done.values())
 
     def counts(self) -> dict[str, int]:
-        done = sum(r.status in ("complete", "skipped") for r in self.results.values())
+        done = sum(r.status in DONE for r in self.results.values())
         failed = sum(r.status == "failed" for r in self.results.values())
         return {
             "total": len(self.tasks),
@@ -223,7 +306,7 @@ class LaunchState:
 
     def poll(self) -> None:
         for t in self.tasks:
-            if t.run_id in self.results and self.results[t.run_id].status != "failed":
+            if t.run_id in self.results and self.results[t.run_id].status in DONE:
                 self.steps_done[t.run_id] = t.total_steps
             else:
                 it = iterations_done(Path(t.path))
@@ -271,47 +354,199 @@ def _worker_environment() -> Iterator[None]:
 # --------------------------------------------------------------------------- launchers
 
 
-def launch_local(
-    tasks: list[Task], jobs: int, on_update: Reporter | None = None
-) -> dict[str, Result]:
-    """Run ``tasks`` in a 'spawn' process pool of ``jobs`` workers."""
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored meanwhile (main thread only; elsewhere signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
 
+
+@dataclass
+class _Worker:
+    process: Any
+    conn: Any
+    task: Task | None = None
+
+
+class _LocalPool:
+    """``jobs`` spawn workers of :func:`_worker_main`; each holds at most one task."""
+
+    def __init__(self, jobs: int, run: Callable[..., dict[str, Any]]) -> None:
+        import multiprocessing as mp
+
+        self.ctx = mp.get_context("spawn")
+        self.jobs = max(1, jobs)
+        self.run = run
+        self.workers: list[_Worker] = []
+
+    def busy(self) -> list[_Worker]:
+        return [w for w in self.workers if w.task is not None]
+
+    def _start_worker(self) -> _Worker:
+        parent, child = self.ctx.Pipe()
+        proc = self.ctx.Process(target=_worker_main, args=(child, self.run), daemon=True)
+        # The child inherits SIGINT ignored from its first instruction, so a terminal Ctrl-C
+        # during its start-up cannot print a traceback from it (a Ctrl-C in those milliseconds
+        # is lost; the next one counts).
+        with _worker_environment(), _sigint_ignored():
+            proc.start()
+        child.close()
+        worker = _Worker(proc, parent)
+        self.workers.append(worker)
+        return worker
+
+    def fill(self, queue: list[Task]) -> None:
+        """Hand queued tasks to idle workers, starting workers up to ``jobs``."""
+        while queue:
+            for dead in [w for w in self.workers if w.task is None and not w.process.is_alive()]:
+                dead.conn.close()  # died while idle: it held no run, so none failed
+                self.workers.remove(dead)
+            idle = [w for w in self.workers if w.task is None]
+            if not idle and len(self.workers) >= self.jobs:
+                return
+            worker = idle[0] if idle else self._start_worker()
+            try:
+                worker.conn.send(queue[0].as_dict())
+            except OSError:  # died just now, before it got the task: the task stays queued
+                worker.conn.close()
+                worker.process.terminate()
+                self.workers.remove(worker)
+                continue
+            worker.task = queue.pop(0)
+
+    def collect(self, timeout: float) -> list[Result]:
+        """Results of the tasks that finished within ``timeout`` seconds (crashes included)."""
+        from multiprocessing.connection import wait
+
+        busy = self.busy()
+        if not busy:
+            time.sleep(min(timeout, 0.05))
+            return []
+        wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout)
+        results = []
+        for w in busy:
+            res = None
+            if w.conn.poll():
+                try:
+                    res = Result(**w.conn.recv())
+                except (EOFError, OSError):
+                    res = None
+            if res is not None:
+                w.task = None
+                results.append(res)
+            elif not w.process.is_alive():
+                results.append(_worker_died(w.task, w.process.exitcode))
+                w.conn.close()
+                self.workers.remove(w)  # a fresh worker takes the next queued run
+        return results
+
+    def stop(self) -> None:
+        """Ask every busy worker to stop its run after the next (checkpointed) iteration."""
+        for w in self.busy():
+            with contextlib.suppress(OSError):
+                w.conn.send(STOP)
+
+    def close(self) -> None:
+        for w in self.workers:
+            with contextlib.suppress(OSError):
+                w.conn.send(None)
+        for w in self.workers:
+            w.process.join(timeout=10)
+            if w.process.is_alive():
+                w.process.terminate()
+                w.process.join()
+
+    def kill(self) -> None:
+        """Terminate every worker now (a second Ctrl-C); each run keeps its last checkpoint."""
+        for w in self.workers:
+            if w.process.is_alive():
+                w.process.terminate()
+        for w in self.workers:
+            w.process.join(timeout=10)
+            if w.process.is_alive():
+                w.process.kill()
+                w.process.join()
+        self.workers.clear()
+
+
+def _worker_died(task: Task, exitcode: int | None) -> Result:
+    """A failed result for the run whose worker died, with a line in the run's own log."""
+    if exitcode is not None and exitcode < 0:
+        try:
+            how = f"was killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            how = f"was killed by signal {-exitcode}"
+    else:
+        how = f"exited with code {exitcode}"
+    hint = " (SIGKILL: often the out-of-memory killer)" if exitcode == -signal.SIGKILL else ""
+    why = f"the worker process running it {how}{hint}"
+    log = Path(task.path) / LOG_NAME
+    with contextlib.suppress(OSError):
+        if log.parent.is_dir():
+            with log.open("a") as fh:
+                fh.write(f"[{time.strftime('%Y-%m-%dT%H:%M:%S')}] {why}; the run failed.\n")
+    return _crashed(task, why)
+
+
+def launch_local(
+    tasks: list[Task],
+    jobs: int,
+    on_update: Reporter | None = None,
+    on_stopping: Reporter | None = None,
+    run: Callable[..., dict[str, Any]] = run_one,
+) -> dict[str, Result]:
+    """Run ``tasks`` on ``jobs`` local worker processes; the results by run id.
+
+    Ctrl-C raises :class:`LaunchInterrupted` (after ``on_stopping(state)`` and the running
+    runs' last checkpoint; a second Ctrl-C at once); see the module docstring. ``run`` is what
+    a worker calls per task (:func:`run_one`; tests pass a module-level stand-in).
+    """
     state = _initial_state(tasks)
     if not tasks:
         return state.results
-    ctx = mp.get_context("spawn")
-    with _worker_environment():
-        pool = ProcessPoolExecutor(
-            max_workers=max(1, jobs), mp_context=ctx, initializer=_watch_parent
-        )
-    try:
-        futures = {pool.submit(run_one, t.as_dict()): t for t in tasks}
-        pending = set(futures)
-        while pending:
-            done, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
-            for fut in done:
-                t = futures[fut]
-                try:
-                    res = Result(**fut.result())
-                except BrokenProcessPool as exc:
-                    res = _crashed(t, f"the worker process died ({exc})")
-                except Exception as exc:  # pickling or pool failures
-                    res = _crashed(t, f"{type(exc).__name__}: {exc}")
-                state.results[t.run_id] = res
-                state.running.discard(t.run_id)
-            for fut in pending:
-                if fut.running():
-                    state.mark_running(futures[fut].run_id, Path(futures[fut].path))
+    queue = list(tasks)
+    pool = _LocalPool(jobs, run)
+
+    def drive() -> None:
+        while queue or pool.busy():
+            if not state.stopping:
+                pool.fill(queue)
+            for res in pool.collect(POLL_S):
+                state.results[res.run_id] = res
+            state.running = {w.task.run_id for w in pool.busy()}
             state.poll()
             if on_update:
                 on_update(state)
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+
+    try:
+        try:
+            drive()
+        except KeyboardInterrupt:
+            state.stopping = True
+            pool.stop()
+            queue.clear()  # never started: neither run nor reported failed
+            if on_stopping:
+                on_stopping(state)
+            drive()
+            raise LaunchInterrupted(at_once=False) from None
+    except LaunchInterrupted:
+        pool.close()
         raise
-    pool.shutdown(wait=True)
+    except KeyboardInterrupt:
+        with _sigint_ignored():
+            pool.kill()
+        raise LaunchInterrupted(at_once=True) from None
+    except BaseException:
+        with _sigint_ignored():
+            pool.kill()
+        raise
+    pool.close()
     return state.results
 
 
@@ -351,6 +586,7 @@ def launch_ray(
         else:
             ray.init(num_cpus=max(1, jobs), **kwargs)
     try:
+        pending: list[Any] = []
         remote = ray.remote(num_cpus=1, max_retries=0)(run_one)
         refs = {remote.remote(t.as_dict()): t for t in tasks}
         pending = list(refs)
@@ -369,9 +605,18 @@ def launch_ray(
             state.poll()
             if on_update:
                 on_update(state)
+    except KeyboardInterrupt:
+        # Ray tasks cannot share the local stop flag: cancel them all; each run keeps its last
+        # checkpoint and resumes from it on the next launch.
+        with _sigint_ignored():
+            for ref in pending:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref, force=True)
+        raise LaunchInterrupted(at_once=True) from None
     finally:
         if started_here:
-            ray.shutdown()
+            with _sigint_ignored():
+                ray.shutdown()
     return state.results
 
 

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from sprlcli.errors import ConfigError
+from sprlcli.errors import ConfigError, excerpt
 from sprlcli.specs import ClaimSpec, Spec
 
 EXPERIMENT_FILE = "experiment.json"
@@ -184,10 +184,10 @@ def read_experiment_json(path: Path) -> dict[str, Any]:
     """The experiment record, or a ConfigError naming the file if it is not valid JSON."""
     try:
         meta = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: JSON and UTF-8 decoding errors
         raise ConfigError(
-            f"{path} cannot be read ({exc}); it is written by `sprl reproduce` and can be "
-            "recreated by running the same command again."
+            f"{path} cannot be read ({excerpt(str(exc))}); it is written by `sprl reproduce` "
+            "and can be recreated by running the same command again."
         ) from None
     if not isinstance(meta, dict) or not isinstance(meta.get("runs", []), list):
         raise ConfigError(f"{path} is not an experiment record (expected a mapping with 'runs').")
@@ -209,20 +209,42 @@ def load_experiment(exp_dir: Path) -> Experiment:
     spec = load_spec(exp_dir / SPEC_COPY)
     runs = []
     for r in meta["runs"]:
-        path = exp_dir / r["path"]
+        try:
+            run_id, target, curriculum = str(r["run_id"]), str(r["target"]), str(r["curriculum"])
+            seed = int(r["seed"])
+        except (KeyError, TypeError, ValueError):
+            raise ConfigError(
+                f"{meta_path}: the run entry {excerpt(r)} lacks run_id, target, curriculum or "
+                "an integer seed; `sprl reproduce` writes this file."
+            ) from None
+        path = confined_run_path(exp_dir, r.get("path"), meta_path)
         run = RunDir(path)
         runs.append(
-            RunRecord(
-                r["run_id"],
-                r["target"],
-                r["curriculum"],
-                int(r["seed"]),
-                path,
-                run.is_complete,
-                run.read_metrics(),
-            )
+            RunRecord(run_id, target, curriculum, seed, path, run.is_complete, run.read_metrics())
         )
+    if not isinstance(meta.get("profile"), str):
+        raise ConfigError(f"{meta_path} names no profile; `sprl reproduce` writes this file.")
     return Experiment(exp_dir, spec, meta["profile"], runs, meta)
+
+
+def confined_run_path(exp_dir: Path, raw: Any, meta_path: Path) -> Path:
+    """``exp_dir / raw`` if ``raw`` is a relative path that stays inside ``exp_dir``.
+
+    An experiment record names its runs relative to its folder; one naming ``../other`` or
+    ``/abs`` would make the report read (and average) another experiment's files.
+    """
+    rel = Path(str(raw)) if isinstance(raw, str) and raw else None
+    inside = rel is not None and not rel.is_absolute() and ".." not in rel.parts
+    if inside:
+        path = exp_dir / rel
+        inside = exp_dir.resolve() in path.resolve().parents
+    if not inside:
+        raise ConfigError(
+            f"{meta_path} names the run path {excerpt(raw)}, which is not inside {exp_dir}; "
+            "run paths are relative to the experiment folder (runs/<target>/<curriculum>/"
+            "seed<n>)."
+        )
+    return path
 
 
 def build_report(exp: Experiment) -> dict[str, Any]:
@@ -617,6 +639,15 @@ def plot_contexts(exp: Experiment, out_dir: Path, k: int = 5) -> list[Path]:
             plt.close(fig)
             written.append(path)
     return written
+
+
+def writable(folder: Path) -> bool:
+    """Whether the report files and plots can be written into ``folder``."""
+    import os
+
+    plots = folder / "plots"
+    ok = os.access(folder, os.W_OK | os.X_OK)
+    return ok and (not plots.exists() or os.access(plots, os.W_OK | os.X_OK))
 
 
 def write_outputs(exp: Experiment, report: dict[str, Any], plots: bool = True) -> list[Path]:

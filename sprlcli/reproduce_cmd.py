@@ -77,6 +77,7 @@ def plan(
 ) -> dict[str, Any]:
     """Load the spec, expand and resolve its runs, and decide what each needs."""
     from sprlcli import config as cfgmod
+    from sprlcli.runs import RunDir
     from sprlcli.specs import expand, find_spec, load_spec, parse_only, parse_seeds, profile_of
 
     spec_path = find_spec(name_or_file)
@@ -86,6 +87,7 @@ def plan(
     only_list = parse_only(only, spec, profile) if only else None
     runs = expand(spec, profile, seed_list, only_list)
     exp = Path(out_dir) if out_dir else Path("experiments") / f"{spec.name}-{profile}"
+    check_experiment_folder(exp)
     where = f"spec {spec_path}"
     # Resolve once per (target, curriculum): the seed changes nothing the plugins check.
     resolved: dict[tuple[str, str], Any] = {}
@@ -122,7 +124,7 @@ def plan(
         cfg = base.model_copy(update={"train": base.train.model_copy(update={"seed": r.seed})})
         state, done = _run_state(path)
         if state in ("complete", "resume"):
-            stored = cfgmod.validate(cfgmod.load_yaml(path / "config.yaml"), str(path))
+            stored = RunDir(path).read_config()
             a, b = stored.model_dump(mode="json"), cfg.model_dump(mode="json")
             if a != b:
                 raise ConfigError(
@@ -134,13 +136,24 @@ def plan(
     return {"spec": spec, "spec_path": spec_path, "profile": profile, "exp": exp, "items": items}
 
 
+def check_experiment_folder(exp: Path) -> None:
+    """Refuse an --out that cannot be an experiment folder, before anything is planned."""
+    for folder in (exp, *exp.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                raise ConfigError(
+                    f"--out {exp}: {folder} exists and is not a folder; give a folder for the "
+                    "experiment."
+                )
+            return
+
+
 def _write_experiment(p: dict[str, Any]) -> None:
     from sprlcli.report import EXPERIMENT_FILE, SPEC_COPY, read_experiment_json
     from sprlcli.runs import atomic_write_text
     from sprlcli.specs import spec_digest
 
     exp: Path = p["exp"]
-    exp.mkdir(parents=True, exist_ok=True)
     meta_path = exp / EXPERIMENT_FILE
     old = read_experiment_json(meta_path) if meta_path.exists() else {}
     if old and (old.get("spec") != p["spec"].name or old.get("profile") != p["profile"]):
@@ -189,8 +202,14 @@ def _lock(exp: Path):
     except ImportError:  # not on POSIX: no lock
         yield
         return
-    exp.mkdir(parents=True, exist_ok=True)
-    fh = open(exp / ".lock", "w")  # noqa: SIM115
+    try:
+        exp.mkdir(parents=True, exist_ok=True)
+        fh = open(exp / ".lock", "a")  # noqa: SIM115 - "a": opening changes nothing
+    except OSError as exc:
+        raise ConfigError(
+            f"cannot write the experiment folder {exp} ({exc.strerror or exc}); choose another "
+            "--out."
+        ) from None
     try:
         fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -295,6 +314,14 @@ def _print_plan(p: dict[str, Any], json_out: bool) -> None:
     )
 
 
+def _stopping(state) -> None:
+    c = state.counts()
+    err.print(
+        f"stopping: {c['pending']} queued run(s) cancelled; {c['running']} running run(s) stop "
+        "after their next checkpoint. Press Ctrl-C again to stop them at once."
+    )
+
+
 def reproduce(
     name_or_file: Annotated[
         str, typer.Argument(help="A bundled spec (point_mass, maze, ...) or a spec YAML file.")
@@ -353,6 +380,7 @@ def reproduce(
                 str(it["path"]),
                 it["cfg"].model_dump(mode="json"),
                 it["cfg"].train.iterations * it["cfg"].train.steps_per_iteration,
+                argv=list(sys.argv),
             )
             for it in p["items"]
             if it["state"] not in ("complete", "missing")
@@ -369,11 +397,17 @@ def reproduce(
                 if launcher == "ray":
                     results = launch.launch_ray(tasks, jobs, address, view.update)
                 else:
-                    results = launch.launch_local(tasks, jobs, view.update)
-        except KeyboardInterrupt:
+                    results = launch.launch_local(tasks, jobs, view.update, _stopping)
+        except KeyboardInterrupt as exc:
+            how = (
+                "running runs were stopped at once"
+                if getattr(exc, "at_once", True)
+                else "running runs stopped at their last checkpoint"
+            )
             raise Interrupted(
-                f"interrupted: finished runs and the last checkpoint of each running one are "
-                f"kept in {exp}; run the same command again to finish only what is missing."
+                f"interrupted: queued runs were cancelled and {how}; finished runs and every "
+                f"run's last checkpoint are kept in {exp}. Run the same command again to "
+                "finish only what is missing."
             ) from None
         failed = [r for r in results.values() if r.status == "failed"]
         exp_obj = rep.load_experiment(exp)
@@ -413,9 +447,15 @@ def report(
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     format_: Annotated[str, typer.Option("--format", help="table (default), md or csv.")] = "table",
     plots: Annotated[bool, typer.Option(help="Rewrite the PNG plots.")] = True,
+    no_write: Annotated[
+        bool,
+        typer.Option("--no-write", help="Only print; write no report files (read-only folders)."),
+    ] = False,
 ) -> int:
     """Tables, claim checks and plots of an experiment folder, at any time.
 
+    Writes report.md, report.json, results.csv, claims.csv and plots/ into the folder, unless
+    --no-write or the folder is read-only (an archived experiment): then it only prints.
     Exit 5 when the experiment is complete and an enforced claim failed, else 0.
     """
     from sprlcli import report as rep
@@ -424,7 +464,11 @@ def report(
         raise UsageError(f"--format '{format_}': allowed: table, md, csv.")
     exp = rep.load_experiment(exp_dir)
     result = rep.build_report(exp)
-    rep.write_outputs(exp, result, plots=plots)
+    if not no_write and not rep.writable(exp.path):
+        err.print(f"note: {exp.path} is read-only; printing the report without writing files.")
+        no_write = True
+    if not no_write:
+        rep.write_outputs(exp, result, plots=plots)
     if json_out:
         print(json.dumps(result, indent=2))
     elif format_ == "md":
