@@ -17,6 +17,7 @@ from rich.table import Table
 from rich.text import Text
 
 from sprlcli import __version__, registry
+from sprlcli.__main__ import INTERRUPTED_MESSAGE
 from sprlcli.errors import (
     EXIT_INTERRUPTED,
     ConfigError,
@@ -125,6 +126,8 @@ def train(
                 "given with it (to extend the run)."
             )
         run, cfg, session = prepare_resume(resume, iterations, sys.argv)
+        for note in run.notes:
+            err.print(Text(f"note: {note}"), soft_wrap=True)
         if session is None:
             err.print(f"{run.path} is already complete.")
             return
@@ -146,7 +149,7 @@ def train(
         path = out_dir or _default_run_dir(cfg)
         RunDir.check_free(path, overwrite)
         session = Session.build(cfg)
-        run = RunDir.create(path, cfg, sys.argv, overwrite=overwrite)
+        run = RunDir.create(path, cfg, sys.argv, overwrite=overwrite, lock=True)
     show = not json_out and err.is_terminal
     try:
         with TrainProgress(err, enabled=show) as progress:
@@ -409,13 +412,8 @@ def main(argv: list[str] | None = None) -> None:
     except CLICK_USAGE_ERRORS as exc:
         exc.show(file=sys.stderr)
         sys.exit(2)
-    except CLICK_ABORTS:
-        err.print("interrupted.")
-        sys.exit(EXIT_INTERRUPTED)
-    except KeyboardInterrupt:
-        err.print(
-            "interrupted: the last checkpoint is kept; continue with `sprl train --resume DIR`."
-        )
+    except (*CLICK_ABORTS, KeyboardInterrupt):
+        err.print(INTERRUPTED_MESSAGE)
         sys.exit(EXIT_INTERRUPTED)
     except SprlError as exc:
         if _STATE["debug"]:
@@ -430,4 +428,8 @@ def main(argv: list[str] | None = None) -> None:
         msg = f"{type(exc).__name__}: {exc}\n(unexpected failure; rerun with --debug for details)"
         err.print(Text.assemble(("error: ", "bold red"), msg), soft_wrap=True)
         sys.exit(1)
+    if rv == EXIT_INTERRUPTED:
+        # Newer typers (0.29) turn a Ctrl-C inside a command into a silent exit code 130 (older
+        # ones raise Abort, handled above); no sprl command returns 130 itself.
+        err.print(INTERRUPTED_MESSAGE)
     sys.exit(rv if isinstance(rv, int) else 0)
