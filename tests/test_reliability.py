@@ -3,9 +3,17 @@
 from __future__ import annotations
 
 import csv
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from sprlcli.runs import RunDir
 
@@ -113,3 +121,812 @@ def test_kill_between_checkpoint_and_metrics_is_repaired_on_resume(sprl, tmp_pat
     assert run.is_complete
     updates = (run.path / "updates.jsonl").read_text().splitlines()
     assert len(updates) == 2  # one update per iteration with n_offset 0
+
+
+# --------------------------------------------------------------------------- shared fixtures
+
+TINY_SPEC = {
+    "name": "tiny",
+    "env": {"name": "point_mass"},
+    "targets": ["mu1"],
+    "agent": {"name": "ppo", "params": {"n_epochs": 1, "batch_size": 128}},
+    "curricula": {"default": {}},
+    "seeds": 3,
+    "train": {
+        "iterations": 50,
+        "steps_per_iteration": 512,
+        "n_offset": 0,
+        "n_envs": 4,
+        "eval_every": 0,
+        "eval_episodes": 4,
+    },
+    "evaluation": {"metric": "eval_discounted_return", "final_last": 1},
+    "profiles": {"paper": {}},
+    "claims": [],
+}
+
+
+def _tiny_cfg(iterations: int = 2):
+    from sprlcli import config as cfgmod
+
+    flags = {
+        "env.name": "point_mass",
+        "env.target": "mu1",
+        "curriculum.name": "random",
+        "train.iterations": iterations,
+        "train.steps_per_iteration": 512,
+        "train.n_envs": 4,
+    }
+    raw = cfgmod.build_raw({}, flags, ["train.eval_episodes=4", "train.n_offset=0"])
+    return cfgmod.resolve(cfgmod.validate(raw, "test"), "test")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    """One finished tiny run (2 iterations, checkpoints iter_00001 and iter_00002); copy it."""
+    from sprlcli.training import train
+
+    cfg = _tiny_cfg()
+    run = RunDir.create(tmp_path_factory.mktemp("trained") / "run", cfg, ["test"])
+    train(cfg, run)
+    return run.path
+
+
+@pytest.fixture
+def run_copy(trained, tmp_path) -> Path:
+    dest = tmp_path / "run"
+    shutil.copytree(trained, dest)
+    return dest
+
+
+def _unfinish(run: Path) -> None:
+    """Make a finished run look interrupted after its last checkpoint."""
+    (run / "COMPLETE").unlink()
+    shutil.rmtree(run / "final")
+
+
+def _tree(root: Path) -> dict[str, tuple[int, int]]:
+    """Every path under ``root`` with its size and mtime: equal before and after = untouched."""
+    return {
+        str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
+        for p in sorted(root.rglob("*"))
+    }
+
+
+def _main(capsys, monkeypatch, *argv: str) -> tuple[int, str]:
+    """``sprl ARGV`` in this process (as fast as a library call); its exit code and stderr."""
+    from sprlcli import cli
+
+    monkeypatch.setitem(cli._STATE, "debug", False)
+    with pytest.raises(SystemExit) as exc:
+        cli.main(list(argv))
+    captured = capsys.readouterr()
+    return exc.value.code, captured.err + captured.out
+
+
+# --------------------------------------------------------------------------- Ctrl-C, crashes
+
+
+def _blocking_run(task: dict, stop) -> dict:
+    """Stand-in for ``launch.run_one``: starts, then waits for the launcher's stop flag.
+
+    With ``ignore_stop`` in its config it never stops by itself (a very long iteration).
+    """
+    path = Path(task["path"])
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "started").write_text(str(os.getpid()))
+    while task["config"].get("ignore_stop") or not stop():
+        time.sleep(0.02)
+    return {"run_id": task["run_id"], "status": "interrupted", "path": str(path), "log": ""}
+
+
+def _crash_or_finish(task: dict, stop) -> dict:
+    """Stand-in for ``launch.run_one``: 'boom' dies by SIGKILL (as the OOM killer does)."""
+    path = Path(task["path"])
+    path.mkdir(parents=True, exist_ok=True)
+    log = path / "log.txt"
+    log.write_text("started\n")
+    if task["run_id"] == "boom":
+        os.kill(os.getpid(), signal.SIGKILL)
+    if task["run_id"] == "survivor":
+        # Still running when boom dies: finish only once the launcher reported that death.
+        boom_log = path.parent / "boom" / "log.txt"
+        deadline = time.monotonic() + 120
+        while "SIGKILL" not in (boom_log.read_text() if boom_log.exists() else ""):
+            if time.monotonic() > deadline:
+                return {
+                    "run_id": task["run_id"],
+                    "status": "failed",
+                    "path": str(path),
+                    "log": str(log),
+                    "error": "boom's death was never reported",
+                }
+            time.sleep(0.02)
+    return {"run_id": task["run_id"], "status": "complete", "path": str(path), "log": str(log)}
+
+
+def _tasks(tmp_path: Path, ids: list[str], **config) -> list:
+    from sprlcli.launch import Task
+
+    cfg = {"train": {"steps_per_iteration": 1}, **config}
+    return [Task(i, str(tmp_path / i), cfg, 1) for i in ids]
+
+
+def _sigint_self_when(*conditions) -> threading.Thread:
+    """Send SIGINT to this process once per condition, each when it holds (like Ctrl-C)."""
+
+    def go() -> None:
+        for cond in conditions:
+            deadline = time.monotonic() + 120
+            while not cond():
+                if time.monotonic() > deadline:
+                    return  # the test's assertions report what did not happen
+                time.sleep(0.01)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    thread = threading.Thread(target=go, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_ctrl_c_cancels_queued_runs_and_stops_running_ones(tmp_path):
+    from sprlcli.launch import LaunchInterrupted, launch_local
+
+    tasks = _tasks(tmp_path, ["r0", "r1", "r2"])
+    stopping = []
+    _sigint_self_when(lambda: (tmp_path / "r0" / "started").exists())
+    with pytest.raises(LaunchInterrupted) as exc:
+        launch_local(tasks, jobs=1, on_stopping=stopping.append, run=_blocking_run)
+    assert not exc.value.at_once and len(stopping) == 1
+    # r0 stopped on the flag; r1 and r2 never started and are not reported at all.
+    assert stopping[0].results["r0"].status == "interrupted"
+    assert set(stopping[0].results) == {"r0"}
+    assert not (tmp_path / "r1").exists() and not (tmp_path / "r2").exists()
+
+
+def test_second_ctrl_c_stops_running_runs_at_once(tmp_path):
+    from sprlcli.launch import LaunchInterrupted, launch_local
+
+    tasks = _tasks(tmp_path, ["r0", "r1"], ignore_stop=True)
+    stopping = threading.Event()
+    _sigint_self_when(lambda: (tmp_path / "r0" / "started").exists(), stopping.is_set)
+    with pytest.raises(LaunchInterrupted) as exc:
+        launch_local(tasks, jobs=1, on_stopping=lambda state: stopping.set(), run=_blocking_run)
+    assert exc.value.at_once
+    pid = int((tmp_path / "r0" / "started").read_text())
+    assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text()
+    assert not (tmp_path / "r1").exists()
+
+
+def test_a_killed_worker_fails_its_run_alone(tmp_path):
+    from sprlcli.launch import launch_local
+
+    tasks = _tasks(tmp_path, ["boom", "survivor", "queued"])
+    results = launch_local(tasks, jobs=2, run=_crash_or_finish)
+    assert results["boom"].status == "failed" and "SIGKILL" in results["boom"].error
+    log = Path(results["boom"].log)
+    assert log.exists() and "killed by SIGKILL" in log.read_text()
+    assert results["survivor"].status == "complete"
+    assert results["queued"].status == "complete"  # ran on a fresh worker
+
+
+def test_ctrl_c_on_reproduce_stops_at_a_checkpoint_and_exits_130(tmp_path):
+    """The real thing: `sprl reproduce --jobs 1` with queued runs gets SIGINT."""
+    spec = tmp_path / "tiny.yaml"
+    spec.write_text(yaml.safe_dump(TINY_SPEC, sort_keys=False))
+    exp = tmp_path / "exp"
+    runs = exp / "runs" / "mu1" / "default"
+    stderr = (tmp_path / "stderr.txt").open("w")
+    cmd = [sys.executable, "-m", "sprlcli", "reproduce", str(spec), "--out", str(exp)]
+    proc = subprocess.Popen(
+        [*cmd, "--jobs", "1", "--no-plots"],
+        stdout=subprocess.DEVNULL,
+        stderr=stderr,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while not (runs / "seed0" / "checkpoints" / "LATEST").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, "no checkpoint written"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        stderr.close()
+    err = (tmp_path / "stderr.txt").read_text()
+    assert rc == 130, err[-2000:]
+    assert "Traceback" not in err and "stopping:" in err and "interrupted: queued runs" in err
+    assert not (runs / "seed0" / "COMPLETE").exists()
+    assert "stopped at iteration" in (runs / "seed0" / "log.txt").read_text()
+    assert RunDir(runs / "seed0").latest_checkpoint() is not None
+    assert not (runs / "seed1").exists() and not (runs / "seed2").exists()
+
+
+# --------------------------------------------------------------------------- bounded errors
+
+BOMB = "\n".join(
+    ["a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]"]
+    + [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 9)]
+)
+
+
+@pytest.mark.timeout(30)  # a guard against the old hang, not a timing assertion
+def test_yaml_alias_bomb_is_refused_with_a_bounded_message(tmp_path):
+    from sprlcli.config import load_yaml
+    from sprlcli.errors import ConfigError
+
+    path = tmp_path / "bomb.yaml"
+    path.write_text(
+        "anchors:\n"
+        + "\n".join("  " + line for line in BOMB.splitlines())
+        + "\ntrain:\n  seed: *a8\n"
+    )
+    with pytest.raises(ConfigError) as exc:
+        load_yaml(path)
+    assert "bomb.yaml" in exc.value.message and len(exc.value.message) < 400
+
+
+@pytest.mark.timeout(30)
+def test_a_huge_bad_value_is_quoted_as_a_short_excerpt():
+    from sprlcli import config as cfgmod
+    from sprlcli.errors import ConfigError
+
+    wide = [1] * 10
+    for _ in range(4):  # 10^5 values, under the alias limit, far too many to quote
+        wide = [wide] * 10
+    with pytest.raises(ConfigError) as exc:
+        cfgmod.validate({"train": {"seed": wide}}, "test")
+    assert "train.seed" in exc.value.message and len(exc.value.message) < 400
+
+
+@pytest.mark.timeout(30)
+def test_seed_ranges_are_linear_and_bounded():
+    from sprlcli.errors import ConfigError
+    from sprlcli.specs import MAX_SEEDS, parse_seeds
+
+    assert parse_seeds("3,0-2,2") == [3, 0, 1, 2]
+    assert len(parse_seeds(f"0-{MAX_SEEDS - 1},0-{MAX_SEEDS - 1}")) == MAX_SEEDS
+    with pytest.raises(ConfigError, match="more than"):
+        parse_seeds("0-100000000")
+
+
+def test_duplicate_yaml_keys_and_boolean_ints_are_refused(tmp_path):
+    from sprlcli import config as cfgmod
+    from sprlcli.errors import ConfigError
+
+    dup = tmp_path / "dup.yaml"
+    dup.write_text("train:\n  seed: 1\n  seed: 2\n")
+    with pytest.raises(ConfigError, match=r"duplicate key 'seed' in .*dup\.yaml at line 3"):
+        cfgmod.load_yaml(dup)
+    merged = tmp_path / "merge.yaml"  # a YAML merge key may be overridden: not a duplicate
+    merged.write_text("base: &b {seed: 1}\ntrain:\n  <<: *b\n  seed: 2\n")
+    assert cfgmod.load_yaml(merged)["train"] == {"seed": 2}
+    with pytest.raises(ConfigError, match="train.iterations: expected an integer"):
+        cfgmod.validate({"train": {"iterations": True}}, "test")
+    assert cfgmod.validate({"train": {"iterations": 1e3}}, "test").train.iterations == 1000
+
+
+# --------------------------------------------------------------------------- resume edge cases
+
+
+def test_dangling_latest_falls_back_to_the_newest_whole_checkpoint(run_copy):
+    from sprlcli.resume import prepare_resume
+
+    _unfinish(run_copy)
+    (run_copy / "checkpoints" / "LATEST").write_text("iter_00009")
+    run, _, session = prepare_resume(run_copy, None, ["test"])
+    try:
+        assert session is not None and session.iteration == 2
+        assert any("iter_00009" in n and "iter_00002" in n for n in run.notes)
+    finally:
+        run.unlock()
+        session.vec.close()
+
+
+def test_latest_cannot_point_outside_its_run(run_copy, tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(run_copy, other)
+    shutil.rmtree(run_copy / "checkpoints" / "iter_00002")
+    (run_copy / "checkpoints" / "LATEST").write_text("../../other/checkpoints/iter_00002")
+    run = RunDir(run_copy)
+    assert run.latest_checkpoint() == run_copy / "checkpoints" / "iter_00001"
+    assert "not a checkpoint name" in run.notes[0]
+
+
+def test_resume_with_zero_iterations_is_refused_and_changes_nothing(run_copy):
+    from sprlcli.errors import ConfigError
+    from sprlcli.resume import prepare_resume
+
+    shutil.rmtree(run_copy / "checkpoints")  # killed before its first checkpoint
+    _unfinish(run_copy)
+    before = _tree(run_copy)
+    with pytest.raises(ConfigError, match="train.iterations"):
+        prepare_resume(run_copy, 0, ["test"])
+    assert _tree(run_copy) == before and not (run_copy / "COMPLETE").exists()
+
+
+def test_a_locked_run_cannot_be_resumed_twice(run_copy):
+    from sprlcli.errors import ConfigError
+    from sprlcli.resume import prepare_resume
+
+    _unfinish(run_copy)
+    holder = RunDir(run_copy).lock()  # another `sprl train --resume` is running it
+    try:
+        with pytest.raises(ConfigError, match="in use by another sprl process"):
+            prepare_resume(run_copy, None, ["test"])
+    finally:
+        holder.unlock()
+    run, _, session = prepare_resume(run_copy, None, ["test"])  # free again
+    run.unlock()
+    session.vec.close()
+
+
+def test_stray_checkpoint_temporaries_are_removed(run_copy):
+    from sprlcli.resume import prepare_resume
+
+    _unfinish(run_copy)
+    stray = run_copy / "checkpoints" / ".iter_00003.abc123"
+    stray.mkdir()
+    (stray / "agent.zip").write_bytes(b"half")
+    (run_copy / ".metrics.csv.x1.tmp").write_text("half")
+    run, _, session = prepare_resume(run_copy, None, ["test"])
+    run.unlock()
+    session.vec.close()
+    assert not stray.exists() and not (run_copy / ".metrics.csv.x1.tmp").exists()
+
+
+def test_reproduce_records_its_resumes_in_meta_json(run_copy):
+    import json
+
+    from sprlcli.launch import run_one
+
+    _unfinish(run_copy)
+    cfg = yaml.safe_load((run_copy / "config.yaml").read_text())
+    (run_copy / "checkpoints" / "LATEST").write_text("iter_00001")  # one iteration left
+    task = {"run_id": "r", "path": str(run_copy), "config": cfg, "argv": ["sprl", "reproduce"]}
+    res = run_one(task)
+    assert res["status"] == "complete" and res["resumed"], res
+    resumes = json.loads((run_copy / "meta.json").read_text())["resumes"]
+    assert [(r["command"], r["from_iteration"]) for r in resumes] == [(["sprl", "reproduce"], 1)]
+
+
+def test_point_mass_noise_generator_is_checkpointed(run_copy):
+    from sprlcli.training import Session
+
+    run = RunDir(run_copy)
+    saved = run.load_state(run.latest_checkpoint())["env_rng"]
+    session = Session.build(run.read_config())
+    fresh = session.vec.batch.rng_state()
+    session.restore(run)
+    assert saved is not None and saved != fresh
+    assert session.vec.batch.rng_state() == saved
+    session.vec.close()
+
+
+# --------------------------------------------------------------------------- bad input table
+#
+# Every case: exit code 3 (2 for a usage error), one paragraph naming the field or file, no
+# traceback, and nothing written anywhere under the test's folder. In-process, so the whole
+# table costs a few seconds; each case fails before any training starts.
+
+
+def _train(tmp: Path, *extra: str) -> list[str]:
+    return [*TINY, "--out", str(tmp / "out"), *extra]
+
+
+def _write(path: Path, data: bytes | str) -> Path:
+    path.write_bytes(data if isinstance(data, bytes) else data.encode())
+    return path
+
+
+def _unfinished(run: Path) -> Path:
+    _unfinish(run)
+    return run
+
+
+def _npy_header_only(path: Path, shape: tuple[int, ...]) -> Path:
+    import numpy as np
+
+    with path.open("wb") as fh:
+        np.lib.format.write_array_header_1_0(
+            fh, {"descr": "<f8", "fortran_order": False, "shape": shape}
+        )
+        fh.write(b"\0" * 64)
+    return path
+
+
+def _npz(path: Path, **arrays) -> Path:
+    import numpy as np
+
+    np.savez(path, **arrays)
+    return path
+
+
+def _barycenter(tmp: Path, bad: Path, *extra: str) -> list[str]:
+    import numpy as np
+
+    good = tmp / "good.npy"
+    np.save(good, np.random.default_rng(0).normal(size=(4, 2)))
+    out = [a for a in extra if a.startswith("--out")] or ["--out", str(tmp / "bary.npz")]
+    rest = [a for a in extra if not a.startswith("--out")]
+    return ["barycenter", str(bad), str(good), *out, *rest]
+
+
+def _truncated_npy(tmp: Path) -> Path:
+    import numpy as np
+
+    path = tmp / "cut.npy"
+    np.save(path, np.ones((100, 2)))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+def _experiment(tmp: Path, metrics: bytes, run_path: str = "runs/mu1/default/seed0") -> Path:
+    import json
+
+    exp = tmp / "exp"
+    (exp / "runs" / "mu1" / "default" / "seed0").mkdir(parents=True)
+    (exp / "spec.yaml").write_text(yaml.safe_dump(TINY_SPEC, sort_keys=False))
+    entry = {"run_id": "mu1/default/seed0", "target": "mu1", "curriculum": "default", "seed": 0}
+    meta = {"spec": "tiny", "profile": "paper", "runs": [{**entry, "path": run_path}]}
+    (exp / "experiment.json").write_text(json.dumps(meta))
+    (exp / "runs" / "mu1" / "default" / "seed0" / "metrics.csv").write_bytes(metrics)
+    return exp
+
+
+def _spec(tmp: Path) -> str:
+    path = tmp / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY_SPEC, sort_keys=False))
+    return str(path)
+
+
+# (id, argv(tmp, run copy), exit code, what the message must name)
+BAD_INPUTS = [
+    ("n_epochs=0", lambda t, r: _train(t, "--set", "agent.n_epochs=0"), 3, "n_epochs"),
+    ("lr=inf", lambda t, r: _train(t, "--set", "agent.learning_rate=inf"), 3, "learning_rate"),
+    ("lr=-1", lambda t, r: _train(t, "--set", "agent.learning_rate=-1"), 3, "learning_rate"),
+    ("lr=nan", lambda t, r: _train(t, "--set", "agent.learning_rate=nan"), 3, "learning_rate"),
+    ("batch_size=0", lambda t, r: _train(t, "--set", "agent.batch_size=0"), 3, "batch_size"),
+    ("gamma=2", lambda t, r: _train(t, "--set", "agent.gamma=2"), 3, "gamma"),
+    ("clip=-0.2", lambda t, r: _train(t, "--set", "agent.clip_range=-0.2"), 3, "clip_range"),
+    (
+        "net_arch=[-1]",
+        lambda t, r: _train(t, "--set", "agent.policy_kwargs.net_arch=[-1]"),
+        3,
+        "net_arch",
+    ),
+    (
+        "tensorboard_log",
+        lambda t, r: _train(t, "--set", f"agent.tensorboard_log={_write(t / 'afile', 'x')}/tb"),
+        3,
+        "tensorboard_log",
+    ),
+    ("device=banana", lambda t, r: _train(t, "--set", "train.device=banana"), 3, "train.device"),
+    ("seed=-1", lambda t, r: _train(t, "--seed", "-1"), 3, "train.seed"),
+    (
+        "steps=1e20",
+        lambda t, r: [*_train(t), "--steps-per-iteration", str(10**20)],
+        3,
+        "train.steps_per_iteration",
+    ),
+    (
+        "n_envs=1e9",
+        lambda t, r: [*_train(t), "--steps-per-iteration", str(10**9), "--n-envs", str(10**9)],
+        3,
+        "train.n_envs",
+    ),
+    (
+        "config not utf-8",
+        lambda t, r: _train(t, "--config", str(_write(t / "c.yaml", b"train:\n  seed: \xff\n"))),
+        3,
+        "c.yaml is not UTF-8",
+    ),
+    ("config is a dir", lambda t, r: _train(t, "--config", str(t)), 3, "is a directory"),
+    (
+        "duplicate key",
+        lambda t, r: _train(
+            t, "--config", str(_write(t / "d.yaml", "train:\n  seed: 1\n  seed: 2\n"))
+        ),
+        3,
+        "duplicate key 'seed'",
+    ),
+    (
+        "iterations: true",
+        lambda t, r: [
+            "train",
+            "--out",
+            str(t / "out"),
+            "--config",
+            str(_write(t / "b.yaml", "train:\n  iterations: true\n")),
+        ],
+        3,
+        "train.iterations",
+    ),
+    (
+        "alias bomb",
+        lambda t, r: _train(t, "--config", str(_write(t / "bomb.yaml", BOMB + "\n"))),
+        3,
+        "bomb.yaml expands",
+    ),
+    (
+        "truncated agent.zip",
+        lambda t, r: (
+            _write(r / "checkpoints" / "iter_00002" / "agent.zip", b"PK\x03\x04 cut"),
+            ["train", "--resume", str(_unfinished(r))],
+        )[1],
+        3,
+        "agent.zip",
+    ),
+    (
+        "foreign state.pkl",
+        lambda t, r: (
+            _write(r / "checkpoints" / "iter_00002" / "state.pkl", __import__("pickle").dumps([1])),
+            ["train", "--resume", str(_unfinished(r))],
+        )[1],
+        3,
+        "state.pkl",
+    ),
+    (
+        "garbage LATEST, no checkpoint left",
+        lambda t, r: (
+            [shutil.rmtree(p) for p in (r / "checkpoints").glob("iter_*")],
+            _write(r / "checkpoints" / "LATEST", b"\xff\x00garbage"),
+            ["train", "--resume", str(_unfinished(r))],
+        )[2],
+        3,
+        "LATEST",
+    ),
+    (
+        "empty config.yaml",
+        lambda t, r: (_write(r / "config.yaml", ""), ["train", "--resume", str(r)])[1],
+        3,
+        "config.yaml is empty",
+    ),
+    (
+        "--iterations 0",
+        lambda t, r: ["train", "--resume", str(_unfinished(r)), "--iterations", "0"],
+        3,
+        "train.iterations",
+    ),
+    (
+        "corrupt final model",
+        lambda t, r: (_write(r / "final" / "model.zip", b"not a zip"), ["evaluate", str(r)])[1],
+        3,
+        "model.zip",
+    ),
+    (
+        "reproduce --out a file",
+        lambda t, r: ["reproduce", _spec(t), "--out", str(_write(t / "afile", "x"))],
+        3,
+        "is not a folder",
+    ),
+    (
+        "--seeds 0-100000000",
+        lambda t, r: ["reproduce", _spec(t), "--seeds", "0-100000000", "--dry-run"],
+        3,
+        "--seeds",
+    ),
+    ("--only ,", lambda t, r: ["reproduce", _spec(t), "--only", ",", "--dry-run"], 2, "--only"),
+    (
+        "binary metrics.csv",
+        lambda t, r: ["report", str(_experiment(t, b"\x00\xff\x00binary")), "--no-plots"],
+        3,
+        "metrics.csv",
+    ),
+    (
+        "run path outside the experiment",
+        lambda t, r: ["report", str(_experiment(t, b"iteration\n1\n", "../../elsewhere"))],
+        3,
+        "not inside",
+    ),
+    (
+        ".npy named .npz",
+        lambda t, r: _barycenter(t, _npy_as_npz(t)),
+        3,
+        "rename it to .npy",
+    ),
+    (
+        "header claims 1e11 x 2",
+        lambda t, r: _barycenter(t, _npy_header_only(t / "huge.npy", (10**11, 2))),
+        3,
+        "truncated or damaged",
+    ),
+    (
+        "--n 1e11",
+        lambda t, r: _barycenter(
+            t, _npz(t / "ok.npz", particles=[[0.0, 1.0], [1.0, 0.0]]), "--n", "100000000000"
+        ),
+        3,
+        "--n",
+    ),
+    (
+        "values near 1e308",
+        lambda t, r: _barycenter(t, _npz(t / "big.npz", particles=[[1e308, 0.0], [0.0, 1.0]])),
+        3,
+        "as large as",
+    ),
+    (
+        "weights (2, 2) for 4 particles",
+        lambda t, r: _barycenter(
+            t, _npz(t / "w.npz", particles=[[0.0, 0.0]] * 4, weights=[[0.25, 0.25]] * 2)
+        ),
+        3,
+        "weights of shape (2, 2)",
+    ),
+    ("truncated .npy", lambda t, r: _barycenter(t, _truncated_npy(t)), 3, "truncated"),
+    (
+        "--out onto a directory",
+        lambda t, r: _barycenter(
+            t,
+            _npz(t / "ok.npz", particles=[[0.0, 1.0], [1.0, 0.0]]),
+            f"--out={(t / 'adir.npz').mkdir() or t / 'adir.npz'}",
+            "--overwrite",
+        ),
+        3,
+        "is a directory",
+    ),
+]
+
+
+def _npy_as_npz(tmp: Path) -> Path:
+    import numpy as np
+
+    path = tmp / "single.npz"
+    with path.open("wb") as fh:
+        np.save(fh, np.ones((4, 2)))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("argv", "code", "names"),
+    [pytest.param(a, c, n, id=i) for i, a, c, n in BAD_INPUTS],
+)
+def test_bad_input_exits_with_its_code_names_it_and_writes_nothing(
+    argv, code, names, run_copy, tmp_path, capsys, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)
+    args = argv(tmp_path, run_copy)
+    before = _tree(tmp_path)
+    rc, err = _main(capsys, monkeypatch, *args)
+    assert rc == code, err
+    assert names in err and "Traceback" not in err and "unexpected failure" not in err, err
+    assert _tree(tmp_path) == before
+
+
+def _read_only(monkeypatch, folder: Path) -> None:
+    """Make ``folder`` look read-only to sprl's checks (chmod means nothing to root)."""
+    real = os.access
+
+    def access(path, mode, *args, **kwargs):
+        if Path(path) == folder and mode & os.W_OK:
+            return False
+        return real(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(os, "access", access)
+
+
+def test_particle_output_into_a_read_only_folder_fails_before_computing(
+    tmp_path, capsys, monkeypatch
+):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    args = _barycenter(
+        tmp_path,
+        _npz(tmp_path / "ok.npz", particles=[[0.0, 1.0], [1.0, 0.0]]),
+        f"--out={ro / 'b.npz'}",
+    )
+    _read_only(monkeypatch, ro)
+    before = _tree(tmp_path)
+    rc, err = _main(capsys, monkeypatch, *args)
+    assert rc == 3 and "is not writable" in err and "Traceback" not in err
+    assert _tree(tmp_path) == before
+
+
+# --------------------------------------------------------------------------- confinement, SIGINT
+
+
+@pytest.mark.parametrize("how", ["read-only", "--no-write"])
+def test_report_of_a_read_only_experiment_prints_and_writes_nothing(
+    how, tmp_path, capsys, monkeypatch
+):
+    metrics = b"iteration,env_steps,eval_discounted_return\n1,512,0.25\n2,1024,0.5\n"
+    exp = _experiment(tmp_path, metrics)
+    (exp / "runs" / "mu1" / "default" / "seed0" / "COMPLETE").write_text("done")
+    flags = []
+    if how == "read-only":
+        _read_only(monkeypatch, exp)
+    else:
+        flags = ["--no-write"]
+    before = _tree(tmp_path)
+    rc, out = _main(capsys, monkeypatch, "report", str(exp), *flags)
+    assert rc == 0, out
+    assert "default" in out and "0.5" in out  # the table, rendered to the terminal
+    assert ("read-only" in out) == (how == "read-only")
+    assert _tree(tmp_path) == before
+
+
+def _sprl_interrupted_at(tmp_path: Path, setup: str, *argv: str) -> subprocess.CompletedProcess:
+    """Run ``sprl ARGV`` in a fresh interpreter whose ``setup`` sends it SIGINT at one point.
+
+    The signal is real (delivered to the process's own handler) and lands exactly where the
+    setup says, which no wall-clock delay could promise.
+    """
+    code = "\n".join(
+        [
+            "import os, signal, sys, time",
+            setup,
+            f"sys.argv = ['sprl', *{list(argv)!r}]",
+            "from sprlcli.__main__ import main",
+            "main()",
+        ]
+    )
+    env = {k: v for k, v in os.environ.items() if k != "SPRL_DEBUG"}
+    return subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+
+
+def test_sigint_while_importing_prints_one_line_and_exits_130(tmp_path):
+    setup = """
+class InterruptAtTyper:
+    def find_spec(self, name, path=None, target=None):
+        if name == "typer":
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)  # the KeyboardInterrupt is raised in here
+        return None
+sys.meta_path.insert(0, InterruptAtTyper())
+"""
+    res = _sprl_interrupted_at(tmp_path, setup, "plugins", "list")
+    assert res.returncode == 130 and res.stderr == "interrupted.\n", res.stderr
+
+
+def test_sigint_while_building_the_config_prints_one_line_and_exits_130(tmp_path):
+    setup = """
+from sprlcli import config
+def resolve(*args, **kwargs):
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(5)
+config.resolve = resolve
+"""
+    res = _sprl_interrupted_at(tmp_path, setup, *TINY, "--out", "run")
+    assert res.returncode == 130 and res.stderr.strip() == "interrupted.", res.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_sigint_while_training_keeps_the_last_checkpoint_and_exits_130(tmp_path):
+    setup = """
+from sprlcli import training
+real = training.Session.run_iteration
+def run_iteration(self, callback=None):
+    if self.iteration == 1:  # iteration 1 is checkpointed; Ctrl-C in the middle of the next
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(5)
+    return real(self, callback)
+training.Session.run_iteration = run_iteration
+"""
+    res = _sprl_interrupted_at(tmp_path, setup, *TINY, "--iterations", "3", "--out", "run")
+    assert res.returncode == 130 and "Traceback" not in res.stderr, res.stderr
+    assert "keeps its last checkpoint (iteration 1 of 3)" in res.stderr
+    assert RunDir(tmp_path / "run").latest_checkpoint().name == "iter_00001"
+
+
+def test_one_reproduce_per_experiment_folder(tmp_path, capsys, monkeypatch):
+    import fcntl
+
+    spec = _spec(tmp_path)
+    exp = tmp_path / "exp"
+    exp.mkdir()
+    with (exp / ".lock").open("w") as held:  # another `sprl reproduce` holds the folder
+        fcntl.flock(held, fcntl.LOCK_EX)
+        before = _tree(tmp_path)
+        rc, err = _main(capsys, monkeypatch, "reproduce", spec, "--out", str(exp))
+    assert rc == 3 and "another `sprl reproduce` is running" in err
+    assert _tree(tmp_path) == before
