@@ -150,6 +150,9 @@ profiles:
     seeds: 1
     curricula: [default, wb_sprl]
     enforce_claims: false
+# The context plots (the paper's Figures 4, 5 and 7) show the self-paced variants.
+plots:
+  contexts: [g_sprl, np_sprl, wb_sprl, currot]
 claims:
   - id: np-above-g
     text: "Maze: NP-SPRL beats G-SPRL on the final success rate."

@@ -155,6 +155,9 @@ profiles:
     targets: [mu1]
     curricula: [default, wb_sprl]
     enforce_claims: false
+# The context plots (the paper's Figures 4, 5 and 7) show the self-paced variants.
+plots:
+  contexts: [g_sprl, np_sprl, wb_sprl, currot]
 claims:
   - id: wb-solves
     text: "Pick-and-place: WB-SPRL reaches about 100% success (mean within 0.1 of 1)."

@@ -161,6 +161,9 @@ profiles:
     targets: [mu1]
     curricula: [default, g_sprl, np_sprl, wb_sprl]
     enforce_claims: false
+# The context plots (the paper's Figures 4, 5 and 7) show the self-paced variants.
+plots:
+  contexts: [g_sprl, np_sprl, wb_sprl, currot]
 claims:
   - id: np-not-above-g-mu1
     text: "Point-mass mu1: NP-SPRL does not beat G-SPRL on the final discounted return."

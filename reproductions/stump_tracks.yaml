@@ -110,6 +110,9 @@ profiles:
     curricula: [random, wb_sprl]
     agent_params: {learning_starts: 500, batch_size: 256, buffer_size: 100000}
     enforce_claims: false
+# The context plots (the paper's Figures 4, 5 and 7) show the self-paced variants.
+plots:
+  contexts: [g_sprl, wb_sprl]
 claims:
   - id: wb-above-g
     text: "Stump tracks: WB-SPRL improves on G-SPRL (SPDL) in both task spaces."

@@ -360,6 +360,8 @@ class Curriculum(abc.ABC):
     needs_transitions: ClassVar[bool] = False
     # Distribution family asked of the env plugin for the initial p_0 ('gaussian' | 'particles').
     family: ClassVar[str] = "particles"
+    # The name tables and figures show (e.g. "WB-SPRL"); empty: the entry-point name.
+    display_name: ClassVar[str] = ""
 
     def __init__(self, params: PluginParams, ctx: CurriculumContext) -> None:
         self.params = params

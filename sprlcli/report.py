@@ -30,7 +30,6 @@ from sprlcli.specs import ClaimSpec, Spec
 
 EXPERIMENT_FILE = "experiment.json"
 SPEC_COPY = "spec.yaml"
-SPRL_VARIANTS = ("g_sprl", "np_sprl", "wb_sprl", "currot")
 TEST_NAMES = {
     "welch": "one-sided Welch t-test (scipy.stats.ttest_ind, equal_var=False)",
     "ttest_1samp": "one-sided one-sample t-test (scipy.stats.ttest_1samp)",
@@ -65,6 +64,39 @@ def mean_sem(values: list[float]) -> tuple[float, float]:
         return float("nan"), float("nan")
     sem = float(np.std(x, ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
     return float(np.mean(x)), sem
+
+
+def iqm(values: np.ndarray) -> float:
+    """Interquartile mean: the mean of the middle 50 % (``scipy.stats.trim_mean(x, 0.25)``)."""
+    from scipy import stats
+
+    return float(stats.trim_mean(np.asarray(values, dtype=float), 0.25))
+
+
+def iqm_ci(
+    groups: list[list[float]],
+    confidence: float = 0.95,
+    n_resamples: int = 2000,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """IQM over the pooled ``groups`` with a stratified-bootstrap percentile interval.
+
+    Each group is one task (a target) with one final value per seed; a bootstrap sample
+    draws seeds with replacement within every group, as rliable's stratified bootstrap does
+    (Agarwal et al. 2021). Returns (iqm, low, high); NaNs when there are no values.
+    """
+    xs = [np.asarray([v for v in g if v is not None and math.isfinite(v)], float) for g in groups]
+    xs = [x for x in xs if len(x)]
+    if not xs:
+        return float("nan"), float("nan"), float("nan")
+    point = iqm(np.concatenate(xs))
+    rng = np.random.default_rng(seed)
+    boots = np.empty(n_resamples)
+    for b in range(n_resamples):
+        boots[b] = iqm(np.concatenate([x[rng.integers(0, len(x), len(x))] for x in xs]))
+    alpha = (1.0 - confidence) / 2
+    lo, hi = np.quantile(boots, [alpha, 1.0 - alpha])
+    return point, float(lo), float(hi)
 
 
 def _degenerate_p(holds: bool) -> float:
@@ -225,8 +257,16 @@ def load_experiment(exp_dir: Path) -> Experiment:
     return Experiment(exp_dir, spec, meta["profile"], runs, meta)
 
 
-def build_report(exp: Experiment) -> dict[str, Any]:
-    """Rows (target x curriculum) and claim results of an experiment, JSON-ready."""
+AGGREGATES = ("mean", "iqm")
+
+
+def build_report(exp: Experiment, aggregate: str = "mean") -> dict[str, Any]:
+    """Rows (target x curriculum) and claim results of an experiment, JSON-ready.
+
+    ``aggregate="iqm"`` adds the interquartile mean of the main metric with a 95 %
+    stratified-bootstrap interval to every row, and one row per curriculum over all targets
+    (``iqm_all``).
+    """
     spec = exp.spec
     ev = spec.evaluation
     metrics = [ev.metric, *ev.extra_metrics]
@@ -253,7 +293,30 @@ def build_report(exp: Experiment) -> dict[str, Any]:
                 row[f"{m}_mean"] = _num(mean)
                 row[f"{m}_sem"] = _num(sem)
                 row[f"{m}_n"] = sum(math.isfinite(v) for v in vals)
+            if aggregate == "iqm":
+                point, lo, hi = iqm_ci([finals[(t, c, ev.metric)]])
+                row.update(
+                    {
+                        f"{ev.metric}_iqm": _num(point),
+                        "iqm_ci_low": _num(lo),
+                        "iqm_ci_high": _num(hi),
+                    }
+                )
             rows.append(row)
+    iqm_all = []
+    if aggregate == "iqm":
+        for c in curricula:
+            groups = [finals[(t, c, ev.metric)] for t in targets if (t, c, ev.metric) in finals]
+            point, lo, hi = iqm_ci(groups)
+            iqm_all.append(
+                {
+                    "curriculum": c,
+                    "targets": len(groups),
+                    "iqm": _num(point),
+                    "ci_low": _num(lo),
+                    "ci_high": _num(hi),
+                }
+            )
     claims = []
     for claim in spec.claims:
         metric = claim.metric or ev.metric
@@ -282,7 +345,9 @@ def build_report(exp: Experiment) -> dict[str, Any]:
         "runs_complete": sum(r.complete for r in exp.runs),
         "complete": complete,
         "claims_enforced": exp.enforce_claims,
+        "aggregate": aggregate,
         "rows": rows,
+        "iqm_all": iqm_all,
         "claims": claims,
     }
 
@@ -317,6 +382,12 @@ def _fmt(mean: float | None, sem: float | None) -> str:
     if mean is None:
         return "–"
     return f"{mean:.3g} ± {sem:.2g}" if sem is not None else f"{mean:.3g}"
+
+
+def _fmt_iqm(point: float | None, lo: float | None, hi: float | None) -> str:
+    if point is None:
+        return "–"
+    return f"{point:.3g} [{lo:.3g}, {hi:.3g}]"
 
 
 def _claim_mark(c: dict[str, Any]) -> str:
@@ -361,6 +432,9 @@ def render_tables(report: dict[str, Any], console) -> None:
         table.add_column("seeds", justify="right")
         for m in extra:
             table.add_column(m, justify="right")
+        iqm_col = report.get("aggregate") == "iqm"
+        if iqm_col:
+            table.add_column("IQM [95% CI]", justify="right")
         table.add_column("claims")
         for r in (r for r in report["rows"] if r["target"] == t):
             mine = [c for c in claims if r["curriculum"] in (c["a"], c["b"])]
@@ -374,6 +448,11 @@ def render_tables(report: dict[str, Any], console) -> None:
                 _fmt(r[f"{metric}_mean"], r[f"{metric}_sem"]),
                 seeds,
                 *[_fmt(r[f"{m}_mean"], r[f"{m}_sem"]) for m in extra],
+                *(
+                    [_fmt_iqm(r.get(f"{metric}_iqm"), r["iqm_ci_low"], r["iqm_ci_high"])]
+                    if iqm_col
+                    else []
+                ),
                 marks,
             )
         console.print(table)
@@ -393,6 +472,17 @@ def render_tables(report: dict[str, Any], console) -> None:
                     _claim_detail(c),
                 )
             console.print(ct)
+    if report.get("iqm_all"):
+        agg = Table(
+            title=f"IQM of the final {metric} over all targets (95 % stratified-bootstrap CI)"
+        )
+        for col in ("curriculum", "targets", "IQM [95% CI]"):
+            agg.add_column(col, justify="left" if col == "curriculum" else "right")
+        for a in report["iqm_all"]:
+            agg.add_row(
+                a["curriculum"], str(a["targets"]), _fmt_iqm(a["iqm"], a["ci_low"], a["ci_high"])
+            )
+        console.print(agg)
     if not report["claims_enforced"]:
         console.print(
             f"claims are shown but not enforced in profile '{report['profile']}' "
@@ -408,13 +498,29 @@ def render_markdown(report: dict[str, Any]) -> str:
         f"Final {metric}: {report['final']}; mean ± standard error over seeds.",
         "",
     ]
+    iqm_col = report.get("aggregate") == "iqm"
+    extra = [
+        k[: -len("_mean")]
+        for k in (report["rows"][0] if report["rows"] else {})
+        if k.endswith("_mean") and k != f"{metric}_mean"
+    ]
     for t in dict.fromkeys(r["target"] for r in report["rows"]):
-        lines += [f"### target {t}", "", f"| curriculum | {metric} | seeds |", "|---|---|---|"]
+        head = [metric, "seeds", *extra, *(["IQM [95% CI]"] if iqm_col else [])]
+        lines += [
+            f"### target {t}",
+            "",
+            "| curriculum | " + " | ".join(head) + " |",
+            "|---" * (len(head) + 1) + "|",
+        ]
         for r in (r for r in report["rows"] if r["target"] == t):
-            lines.append(
-                f"| {r['curriculum']} | {_fmt(r[f'{metric}_mean'], r[f'{metric}_sem'])} "
-                f"| {r[f'{metric}_n']} |"
-            )
+            cells = [
+                _fmt(r[f"{metric}_mean"], r[f"{metric}_sem"]),
+                str(r[f"{metric}_n"]),
+                *[_fmt(r[f"{m}_mean"], r[f"{m}_sem"]) for m in extra],
+            ]
+            if iqm_col:
+                cells.append(_fmt_iqm(r.get(f"{metric}_iqm"), r["iqm_ci_low"], r["iqm_ci_high"]))
+            lines.append(f"| {r['curriculum']} | " + " | ".join(cells) + " |")
         claims = [c for c in report["claims"] if c["target"] == t]
         if claims:
             lines += ["", "| claim | result | test | detail |", "|---|---|---|---|"]
@@ -424,6 +530,17 @@ def render_markdown(report: dict[str, Any]) -> str:
                     f"{', alpha=' + format(c['alpha'], 'g') if c['test'] != 'mean' else ''} "
                     f"| {_claim_detail(c)} |"
                 )
+        lines.append("")
+    if report.get("iqm_all"):
+        lines += [
+            f"### IQM of the final {metric} over all targets (95 % stratified-bootstrap CI)",
+            "",
+            "| curriculum | targets | IQM [95% CI] |",
+            "|---|---|---|",
+        ]
+        for a in report["iqm_all"]:
+            iq = _fmt_iqm(a["iqm"], a["ci_low"], a["ci_high"])
+            lines.append(f"| {a['curriculum']} | {a['targets']} | {iq} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -469,158 +586,8 @@ def render_claims_csv(report: dict[str, Any]) -> str:
     return buf.getvalue()
 
 
-# --------------------------------------------------------------------------- plots
-
-
-def _curve(runs: list[RunRecord], metric: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(env steps, mean, sem) of ``metric`` at every evaluated iteration, over seeds."""
-    by_it: dict[int, list[tuple[float, float]]] = {}
-    for r in runs:
-        for row in r.rows:
-            raw = row.get(metric, "")
-            if raw in ("", None):
-                continue
-            v = float(raw)
-            if math.isfinite(v):
-                by_it.setdefault(int(row["iteration"]), []).append((float(row["env_steps"]), v))
-    its = sorted(by_it)
-    steps = np.array([np.mean([s for s, _ in by_it[i]]) for i in its])
-    stats = [mean_sem([v for _, v in by_it[i]]) for i in its]
-    mean = np.array([m for m, _ in stats])
-    sem = np.nan_to_num(np.array([s for _, s in stats]))
-    return steps, mean, sem
-
-
-def plot_curves(exp: Experiment, out_dir: Path) -> list[Path]:
-    """Learning curves, mean ± standard error per curriculum (the paper's Figures 2, 3, 8)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ev = exp.spec.evaluation
-    metrics = [ev.metric, *ev.extra_metrics]
-    written = []
-    for t in dict.fromkeys(r.target for r in exp.runs):
-        fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4), squeeze=False)
-        for ax, m in zip(axes[0], metrics, strict=True):
-            for c in dict.fromkeys(r.curriculum for r in exp.runs if r.target == t):
-                runs = [r for r in exp.runs if r.target == t and r.curriculum == c]
-                steps, mean, sem = _curve(runs, m)
-                if len(steps) == 0:
-                    continue
-                (line,) = ax.plot(steps, mean, marker="o" if len(steps) < 4 else None, label=c)
-                ax.fill_between(steps, mean - sem, mean + sem, alpha=0.2, color=line.get_color())
-            ax.set_xlabel("env steps")
-            ax.set_ylabel(m)
-            ax.set_title(f"{exp.spec.name} {t}: {m}")
-            ax.grid(alpha=0.3)
-        if axes[0][0].get_legend_handles_labels()[0]:
-            axes[0][0].legend(fontsize=8)
-        fig.tight_layout()
-        path = out_dir / f"curves_{t}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        written.append(path)
-    return written
-
-
-def _snapshots(run_path: Path) -> list[tuple[int, Path]]:
-    out = []
-    for f in sorted((run_path / "snapshots").glob("iter_*.npz")):
-        try:
-            out.append((int(f.stem.split("_")[1]), f))
-        except ValueError:
-            continue
-    return out
-
-
-def pick_iterations(available: list[int], k: int = 5) -> list[int]:
-    """``k`` iterations spread evenly over ``available`` (first and last included)."""
-    if len(available) <= k:
-        return list(available)
-    idx = np.unique(np.round(np.linspace(0, len(available) - 1, k)).astype(int))
-    return [available[i] for i in idx]
-
-
-def _context_names(env_name: str) -> tuple[str, ...]:
-    """Axis names from the env plugin's context space; none if the plugin cannot load."""
-    from sprlcli import registry
-    from sprlcli.errors import SprlError
-
-    try:
-        cls = registry.load("envs", env_name)
-        return tuple(cls(cls.Params()).context_space.names)
-    except (SprlError, Exception):  # a report must still draw without the plugin
-        return ()
-
-
-def plot_contexts(exp: Experiment, out_dir: Path, k: int = 5) -> list[Path]:
-    """The SPRL variants' context distributions over iterations (Figures 4, 5, 7).
-
-    Seed of the lowest number per (target, curriculum). 2-D contexts: scatter (marker area by
-    weight); 1-D: weighted histogram.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = _context_names(exp.spec.env.name)
-    written = []
-    for t in dict.fromkeys(r.target for r in exp.runs):
-        for c in SPRL_VARIANTS:
-            runs = sorted(
-                (r for r in exp.runs if r.target == t and r.curriculum == c), key=lambda r: r.seed
-            )
-            runs = [r for r in runs if _snapshots(r.path)]
-            if not runs:
-                continue
-            run = runs[0]
-            snaps = dict(_snapshots(run.path))
-            its = pick_iterations(sorted(snaps), k)
-            data = []
-            for it in its:
-                with np.load(snaps[it]) as z:
-                    p = np.asarray(z["particles"], dtype=float)
-                    w = np.asarray(z["weights"], dtype=float) if "weights" in z else None
-                data.append((it, p.reshape(len(p), -1), w))
-            allp = np.concatenate([d[1] for d in data])
-            lo, hi = allp.min(0), allp.max(0)
-            pad = np.maximum(0.05 * (hi - lo), 1e-3)
-            lo, hi = lo - pad, hi + pad
-            fig, axes = plt.subplots(1, len(data), figsize=(3.2 * len(data), 3.2), squeeze=False)
-            for ax, (it, p, w) in zip(axes[0], data, strict=True):
-                if p.shape[1] >= 2:
-                    if w is not None and w.max() > 0:
-                        keep = w > 1e-3 * w.max()
-                        sizes = 2 + 60 * w[keep] / w.max()
-                        ax.scatter(p[keep, 0], p[keep, 1], s=sizes, alpha=0.5)
-                    else:
-                        ax.scatter(p[:, 0], p[:, 1], s=4, alpha=0.5)
-                    ax.set_xlim(lo[0], hi[0])
-                    ax.set_ylim(lo[1], hi[1])
-                    if len(names) >= 2:
-                        ax.set_xlabel(names[0])
-                        ax.set_ylabel(names[1])
-                else:
-                    ax.hist(p[:, 0], bins=30, range=(lo[0], hi[0]), weights=w, color="C1")
-                    ax.set_xlim(lo[0], hi[0])
-                    if names:
-                        ax.set_xlabel(names[0])
-                        ax.set_ylabel("probability" if w is not None else "particles")
-                ax.set_title(f"iteration {it}", fontsize=9)
-            fig.suptitle(f"{exp.spec.name} {t}: {c} contexts (seed {run.seed})", fontsize=10)
-            fig.tight_layout()
-            path = out_dir / f"contexts_{t}_{c}.png"
-            fig.savefig(path, dpi=90)
-            plt.close(fig)
-            written.append(path)
-    return written
-
-
 def write_outputs(exp: Experiment, report: dict[str, Any], plots: bool = True) -> list[Path]:
-    """report.json, report.md, results.csv, claims.csv and the PNGs into the folder."""
+    """report.json, report.md, results.csv, claims.csv and the figures (PNG, PDF)."""
     from sprlcli.runs import atomic_write_text
 
     d = exp.path
@@ -630,6 +597,8 @@ def write_outputs(exp: Experiment, report: dict[str, Any], plots: bool = True) -
     atomic_write_text(d / "claims.csv", render_claims_csv(report))
     written = [d / "report.json", d / "report.md", d / "results.csv", d / "claims.csv"]
     if plots:
+        from sprlcli.figures import plot_contexts, plot_curves
+
         pdir = d / "plots"
         pdir.mkdir(exist_ok=True)
         written += plot_curves(exp, pdir)

@@ -412,7 +412,14 @@ def report(
     exp_dir: Annotated[Path, typer.Argument(help="An experiment folder of sprl reproduce.")],
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     format_: Annotated[str, typer.Option("--format", help="table (default), md or csv.")] = "table",
-    plots: Annotated[bool, typer.Option(help="Rewrite the PNG plots.")] = True,
+    plots: Annotated[bool, typer.Option(help="Rewrite the plots (PNG and PDF).")] = True,
+    aggregate: Annotated[
+        str,
+        typer.Option(
+            help="mean (mean ± s.e. over seeds) or iqm (adds the interquartile mean with a 95% "
+            "stratified-bootstrap CI)."
+        ),
+    ] = "mean",
 ) -> int:
     """Tables, claim checks and plots of an experiment folder, at any time.
 
@@ -422,8 +429,10 @@ def report(
 
     if format_ not in ("table", "md", "csv"):
         raise UsageError(f"--format '{format_}': allowed: table, md, csv.")
+    if aggregate not in rep.AGGREGATES:
+        raise UsageError(f"--aggregate '{aggregate}': allowed: {', '.join(rep.AGGREGATES)}.")
     exp = rep.load_experiment(exp_dir)
-    result = rep.build_report(exp)
+    result = rep.build_report(exp, aggregate=aggregate)
     rep.write_outputs(exp, result, plots=plots)
     if json_out:
         print(json.dumps(result, indent=2))

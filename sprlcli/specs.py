@@ -232,6 +232,16 @@ class ClaimSpec(_Strict):
         return self
 
 
+class PlotsSpec(_Strict):
+    """What the report draws beyond the learning curves."""
+
+    contexts: list[str] | None = Field(
+        None,
+        description="curricula whose context distributions are drawn over iterations "
+        "(None: every curriculum of the experiment)",
+    )
+
+
 class Spec(_Strict):
     name: str
     description: str = ""
@@ -246,6 +256,7 @@ class Spec(_Strict):
     profiles: dict[str, ProfileSpec]
     claims: list[ClaimSpec] = Field(default_factory=list)
     validated_with: dict[str, str] = Field(default_factory=dict)
+    plots: PlotsSpec = Field(default_factory=PlotsSpec)
     notes: str = ""
 
     _seeds = field_validator("seeds", mode="before")(_seed_list)
@@ -356,6 +367,9 @@ def check_spec(spec: Spec, file: str) -> None:
                 raise _fail(
                     file, f"profiles.{pname}.targets[{i}]", f"unknown target '{t}'", targets
                 )
+    for i, c in enumerate(spec.plots.contexts or []):
+        if c not in spec.curricula:
+            raise _fail(file, f"plots.contexts[{i}]", f"unknown curriculum '{c}'", curricula)
     ids = [c.id for c in spec.claims]
     for i, claim in enumerate(spec.claims):
         if ids.count(claim.id) > 1:

@@ -15,7 +15,8 @@ import pytest
 import yaml
 from scipy import stats
 
-from sprlcli.report import check_claim, final_value, mean_sem, pick_iterations
+from sprlcli.figures import pick_iterations
+from sprlcli.report import check_claim, final_value, mean_sem
 from sprlcli.specs import ClaimSpec
 
 TRAIN = {
@@ -149,8 +150,10 @@ def test_reproduce_end_to_end_report_and_rerun(tmp_path, sprl):
         run = exp / "runs" / "mu1" / rid
         assert (run / "COMPLETE").exists() and (run / "log.txt").exists()
     assert "tiny (profile paper) target mu1" in res.stdout and "Welch" in res.stdout
-    for png in ("curves_mu1.png",):
-        assert (exp / "plots" / png).stat().st_size > 1000
+    # every figure as PNG and PDF; without `plots.contexts` every curriculum gets a context plot
+    for name in ("curves_mu1", "contexts_mu1_random", "contexts_mu1_default"):
+        for ext in (".png", ".pdf"):
+            assert (exp / "plots" / f"{name}{ext}").stat().st_size > 1000, name + ext
 
     rep = sprl("report", str(exp), "--json")
     assert rep.returncode == 5
@@ -173,6 +176,11 @@ def test_reproduce_end_to_end_report_and_rerun(tmp_path, sprl):
     md = sprl("report", str(exp), "--format", "md", "--no-plots")
     assert "| curriculum | eval_discounted_return | seeds |" in md.stdout
     assert "| breaks: returns are above 1e9 | FAIL |" in md.stdout
+    iq = json.loads(sprl("report", str(exp), "--json", "--aggregate", "iqm", "--no-plots").stdout)
+    r = next(r for r in iq["rows"] if r["curriculum"] == "random")
+    assert r["iqm_ci_low"] <= r["eval_discounted_return_iqm"] <= r["iqm_ci_high"]
+    assert {a["curriculum"] for a in iq["iqm_all"]} == {"default", "random"}
+    assert sprl("report", str(exp), "--aggregate", "median").returncode == 2
     csv_out = sprl("report", str(exp), "--format", "csv", "--no-plots")
     header = csv_out.stdout.splitlines()[0].split(",")
     assert header[:4] == ["target", "curriculum", "seeds", "complete"]
@@ -305,3 +313,38 @@ def test_ray_launcher_on_a_local_instance(tmp_path, sprl):
     assert sorted(r["status"] for r in data["results"]) == ["complete", "complete"]
     assert len(list(exp.glob("runs/mu1/default/seed*/COMPLETE"))) == 2
     assert data["report"]["rows"][0]["eval_discounted_return_n"] == 2
+
+
+# --------------------------------------------------------------------------- IQM and figures
+
+
+def test_iqm_is_the_mean_of_the_middle_half_and_its_interval_brackets_it():
+    from sprlcli.report import iqm, iqm_ci
+
+    x = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 100.0]  # the outlier and 0, 1 / 6 are trimmed
+    assert iqm(np.array(x)) == pytest.approx(np.mean([2.0, 3.0, 4.0, 5.0]))
+    point, lo, hi = iqm_ci([x])
+    assert lo <= point <= hi and hi - lo > 0
+    # Stratified: resampling stays inside each target, so two constant targets give no width.
+    point, lo, hi = iqm_ci([[1.0, 1.0, 1.0], [3.0, 3.0, 3.0]])
+    assert (point, lo, hi) == (pytest.approx(2.0), pytest.approx(2.0), pytest.approx(2.0))
+    assert all(np.isnan(v) for v in iqm_ci([[], [float("nan")]]))
+
+
+def test_curriculum_styles_are_fixed_and_named_as_in_the_paper():
+    from sprlcli.figures import curriculum_color, curriculum_label, metric_label
+
+    assert [curriculum_label(c) for c in ("wb_sprl", "g_sprl", "np_sprl", "alp_gmm")] == [
+        "WB-SPRL",
+        "G-SPRL",
+        "NP-SPRL",
+        "ALP-GMM",
+    ]
+    assert curriculum_label("not_installed") == "not_installed"
+    bundled = ["default", "random", "g_sprl", "np_sprl", "wb_sprl", "currot", "alp_gmm"]
+    assert len({curriculum_color(c) for c in bundled}) == len(bundled)
+    assert curriculum_color("third_party") == curriculum_color("third_party")
+    assert metric_label("eval_success_rate") == "success rate on the target"
+    assert metric_label("eval_feasible_success_rate", ("feasible",)) == (
+        "success rate on feasible contexts"
+    )

@@ -279,3 +279,12 @@ def test_reduced_budget_profiles_do_not_enforce_claims(name):
         if cut:
             assert prof is not None and prof.enforce_claims is False, (name, pname)
     assert isinstance(Spec.model_validate(spec.model_dump()), Spec)
+
+
+def test_plots_contexts_must_name_curricula_of_the_spec(tmp_path):
+    data = tiny_spec()
+    data["plots"] = {"contexts": ["wb_sprl"]}
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match=r"plots.contexts\[0\]: unknown curriculum 'wb_sprl'"):
+        load_spec(path)

@@ -77,6 +77,8 @@ def cell_of(contexts: np.ndarray, centers: np.ndarray) -> np.ndarray:
 class ACL(Curriculum):
     """Exp3.S over grid cells with min/max-normalised absolute learning progress."""
 
+    display_name = "ACL"
+
     api_version = API_VERSION
 
     class Params(PluginParams):

@@ -105,6 +105,8 @@ def sample_alp_gmm(
 class ALPGMM(Curriculum):
     """Absolute-learning-progress Gaussian mixture teacher."""
 
+    display_name = "ALP-GMM"
+
     api_version = API_VERSION
 
     class Params(PluginParams):

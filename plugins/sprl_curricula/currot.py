@@ -134,6 +134,8 @@ class CURROTParams(PluginParams):
 class CURROT(ParticleCurriculum):
     """Constrained-OT curriculum with a success buffer (entry point ``currot``)."""
 
+    display_name = "CURROT"
+
     api_version: ClassVar[int] = API_VERSION
     Params: ClassVar[type[PluginParams]] = CURROTParams
     family: ClassVar[str] = "particles"

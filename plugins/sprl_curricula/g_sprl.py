@@ -413,6 +413,8 @@ def single_threaded():
 class GSPRL(Curriculum):
     """Gaussian self-paced curriculum, updated by eq. (3) with trust-constr."""
 
+    display_name = "G-SPRL"
+
     api_version: ClassVar[int] = API_VERSION
     Params: ClassVar[type[PluginParams]] = GSPRLParams
     family: ClassVar[str] = "gaussian"

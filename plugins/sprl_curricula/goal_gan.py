@@ -131,6 +131,8 @@ def _train_lsgan(
 class GoalGAN(Curriculum):
     """Least-squares GoalGAN with GOID labels and a success-buffer replay."""
 
+    display_name = "GoalGAN"
+
     api_version = API_VERSION
 
     class Params(PluginParams):

@@ -267,6 +267,8 @@ def np_sprl_step(
 class NPSPRL(Curriculum):
     """Non-parametric (grid) self-paced curriculum, eq. (4) with dual-optimal multipliers."""
 
+    display_name = "NP-SPRL"
+
     api_version: ClassVar[int] = API_VERSION
     Params: ClassVar[type[PluginParams]] = NPSPRLParams
     family: ClassVar[str] = "particles"

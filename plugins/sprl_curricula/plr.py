@@ -78,6 +78,8 @@ def replay_probabilities(
 class PLR(Curriculum):
     """Prioritized level replay over a bounded buffer of continuous contexts."""
 
+    display_name = "PLR"
+
     api_version = API_VERSION
     needs_transitions = True
 

@@ -17,6 +17,8 @@ class NoParams(PluginParams):
 class DefaultCurriculum(Curriculum):
     """Train directly on the target distribution mu (no curriculum)."""
 
+    display_name = "Default"
+
     api_version = API_VERSION
     Params = NoParams
 
@@ -32,6 +34,8 @@ class DefaultCurriculum(Curriculum):
 
 class RandomCurriculum(Curriculum):
     """Uniform over the context box (or the finite support)."""
+
+    display_name = "Random"
 
     api_version = API_VERSION
     Params = NoParams

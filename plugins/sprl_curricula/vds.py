@@ -119,6 +119,8 @@ def disagreement_probabilities(d: np.ndarray) -> np.ndarray:
 class VDS(Curriculum):
     """Value disagreement sampling with a TD(0)-trained Q ensemble."""
 
+    display_name = "VDS"
+
     api_version = API_VERSION
     needs_transitions = True
 

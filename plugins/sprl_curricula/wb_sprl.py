@@ -307,6 +307,8 @@ class WBSPRLParams(PluginParams):
 class WBSPRL(ParticleCurriculum):
     """Wasserstein-barycenter SPRL over N particles (entry point ``wb_sprl``)."""
 
+    display_name = "WB-SPRL"
+
     api_version: ClassVar[int] = API_VERSION
     Params: ClassVar[type[PluginParams]] = WBSPRLParams
     family: ClassVar[str] = "particles"
