@@ -243,11 +243,13 @@ def check_output_path(
     return path
 
 
-def umask_mode() -> int:
-    # mkstemp creates 0600 files; give the result the permissions a plain open() would.
-    mask = os.umask(0)
+def umask_mode(base: int = 0o666) -> int:
+    """``base`` under the process's umask: what a plain ``open()`` (0o666) or ``mkdir()``
+    (0o777) would give. ``mkstemp`` / ``mkdtemp`` create 0600 / 0700, which would hide results
+    from labmates on a shared filesystem, so atomic writers chmod their temporary to this."""
+    mask = os.umask(0)  # the only portable way to read the umask is to set it
     os.umask(mask)
-    return 0o666 & ~mask
+    return base & ~mask
 
 
 def write_particles(

@@ -39,6 +39,7 @@ import numpy as np
 
 from sprlcli.config import RunConfig, to_yaml
 from sprlcli.errors import ConfigError
+from sprlcli.particles_io import umask_mode
 
 VERSIONED_PACKAGES = (
     "sprl",
@@ -64,6 +65,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, umask_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -232,6 +234,7 @@ class RunDir:
         name = f"iter_{iteration:05d}"
         tmp = Path(tempfile.mkdtemp(dir=self.checkpoints, prefix=f".{name}."))
         try:
+            os.chmod(tmp, umask_mode(0o777))
             save_agent(str(tmp / "agent.zip"))
             with (tmp / "state.pkl").open("wb") as fh:
                 pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
