@@ -83,6 +83,16 @@ class BarycenterResult:
     seconds: float
 
 
+def _pot():
+    """POT (``import ot``). Its import tries geomloss and so pykeops, whose notices go to
+    stdout: they go to stderr instead, without the expected "no CUDA" one."""
+    from sprlcli.quiet import KEOPS_NOTICES, dropping_lines
+
+    with dropping_lines("stdout", KEOPS_NOTICES, to=sys.stderr):
+        import ot
+    return ot
+
+
 def keops_available() -> bool:
     """True when pykeops is importable (GeomLoss can then use its online backends)."""
     return importlib.util.find_spec("pykeops") is not None
@@ -144,7 +154,7 @@ def _barycentric_projection(plan_y: np.ndarray, row: np.ndarray, x: np.ndarray) 
 def _exact_1d(
     x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray
 ) -> tuple[np.ndarray, float]:
-    import ot
+    ot = _pot()
 
     # On a line the optimal plan is the monotone (quantile) coupling: O(N log N) with POT's
     # 1-D solver, where the network simplex stalls on the massively degenerate LP.
@@ -155,7 +165,7 @@ def _exact_1d(
 
 
 def _exact(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
-    import ot
+    ot = _pot()
     from scipy.spatial.distance import cdist
 
     if x.shape[1] == 1:
@@ -214,8 +224,11 @@ def _sinkhorn(
 ) -> tuple[np.ndarray, float]:
     import torch
 
-    # KeOps prints notices to stdout at import; stdout is reserved for data and --json.
-    with contextlib.redirect_stdout(sys.stderr):
+    from sprlcli.quiet import KEOPS_NOTICES, dropping_lines
+
+    # KeOps prints notices to stdout at import; stdout is reserved for data and --json, and
+    # its "no CUDA" notice is expected on a CPU.
+    with dropping_lines("stdout", KEOPS_NOTICES, to=sys.stderr):
         from geomloss import SamplesLoss
 
     device = "cuda" if sub.endswith("@cuda") else "cpu"
@@ -232,7 +245,8 @@ def _sinkhorn(
     loss_fn = SamplesLoss(
         "sinkhorn", p=2, blur=blur, scaling=scaling, debias=debias, backend=geom_backend, **extra
     )
-    loss = loss_fn(at, xt, bt, yt)
+    with contextlib.redirect_stdout(sys.stderr):  # KeOps' compiler messages, on first use
+        loss = loss_fn(at, xt, bt, yt)
     (grad,) = torch.autograd.grad(loss, [xt])
     grad = grad.detach().cpu().numpy().astype(np.float64)
     has_mass = a > _MIN_MASS

@@ -27,11 +27,15 @@ from typing import Any
 import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium_robotics.envs.fetch.pick_and_place import MujocoFetchPickAndPlaceEnv
 from pydantic import Field
 
 from sprlcli.api import API_VERSION, EnvPlugin, EvalProtocol, GymBatchEnv, PluginParams
 from sprlcli.contexts import Atoms, ContextSpace, Distribution, Empirical, Gaussian
+from sprlcli.quiet import GYMNASIUM_ROBOTICS_NOTICES, dropping_lines
+
+# gymnasium-robotics prints a notice about its Adroit envs on import; sprl uses none of them.
+with dropping_lines("stderr", GYMNASIUM_ROBOTICS_NOTICES):
+    from gymnasium_robotics.envs.fetch.pick_and_place import MujocoFetchPickAndPlaceEnv
 
 ENV_ID = "FetchPickAndPlace-v4"  # the gymnasium id whose entry point is the base class
 CUBE_XY_LOW = np.array([1.31, 0.72])
