@@ -309,6 +309,15 @@ class Agent(abc.ABC):
     def load(self, path: str) -> None:
         """Restore what :meth:`save` wrote into this agent."""
 
+    def set_logger(self, logger: Any) -> None:
+        """Send the agent's own diagnostics (losses, ...) to ``logger``; optional.
+
+        ``logger`` is a stable-baselines3 ``Logger`` (``record(key, value)``) that the loop
+        dumps once per iteration at the run's env steps (``train.loggers``); it must survive
+        :meth:`load`. The default ignores it.
+        """
+        return None
+
 
 @dataclass
 class CurriculumContext:

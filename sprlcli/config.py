@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sprlcli import registry
 from sprlcli.errors import ConfigError
@@ -49,7 +49,18 @@ class TrainSection(_Strict):
     eval_episodes: int | None = Field(None, ge=1, description="None: the env protocol's")
     checkpoint_every: int = Field(1, ge=1)
     threads: int = Field(1, ge=1, description="torch intra-op threads")
-    device: str = "cpu"
+    device: str = Field("cpu", description="torch device of the agent: cpu, cuda, cuda:N, auto")
+    loggers: list[str] = Field(
+        default_factory=lambda: ["csv"],
+        description="where metrics go: csv (metrics.csv, always written), tensorboard, wandb",
+    )
+
+    @field_validator("loggers", mode="before")
+    @classmethod
+    def _known_loggers(cls, v: Any) -> Any:
+        from sprlcli.loggers import normalize
+
+        return normalize(v)
 
 
 class AgentSection(_Strict):
@@ -269,6 +280,10 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
         }
     )
     _check_iteration(train, agent_cls, agent_name, agent_params, where)
+    train = train.model_copy(update={"device": resolve_device(train.device, where)})
+    from sprlcli.loggers import check_available
+
+    check_available(train.loggers, where)
     return RunConfig(
         env=EnvSection(name=cfg.env.name, target=target, params=env_params),
         agent=AgentSection(name=agent_name, params=agent_params),
@@ -296,6 +311,40 @@ def _check_iteration(
             check(params, n_step, n_envs)
         except ValueError as exc:
             raise ConfigError(f"agent '{agent_name}' in {where}: {exc}") from None
+
+
+def resolve_device(device: str, where: str) -> str:
+    """The torch device a run asks for, checked to exist here; ``auto`` becomes cuda or cpu.
+
+    SB3 silently falls back to the CPU when CUDA is missing, and the run would then record
+    a device it never used; asking for an absent device is an error instead.
+    """
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise ConfigError(
+            f"train.device={device!r} (in {where}) is not a torch device; use cpu, cuda, "
+            "cuda:N or auto."
+        ) from None
+    if dev.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ConfigError(
+                f"train.device={device!r} (in {where}), but torch {torch.__version__} sees no "
+                "CUDA device on this machine; use --device cpu (or auto)."
+            )
+        if dev.index is not None and dev.index >= count:
+            raise ConfigError(
+                f"train.device={device!r} (in {where}), but this machine has {count} CUDA "
+                f"device(s): cuda:0 .. cuda:{count - 1}."
+            )
+    elif dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError(f"train.device={device!r} (in {where}), but MPS is not available here.")
+    return device
 
 
 def to_yaml(cfg: RunConfig) -> str:

@@ -6,8 +6,9 @@ resolved config), so a run is the same wherever it executes:
 * a complete run directory (``COMPLETE``) is skipped;
 * one with a checkpoint is resumed (``train(resume=True)``);
 * one without a checkpoint (killed before its first iteration) is started again;
-* the run's stdout / stderr go to ``RUN/log.txt``; an exception is written there with its
-  traceback and returned as a ``failed`` result, so one failure never stops the others.
+* the run's stdout / stderr go to ``RUN/log.txt``: its budget, one line per finished
+  iteration (:class:`sprlcli.progress.LineLog`) and, on failure, the traceback; a failure is
+  returned as a ``failed`` result, so one failure never stops the others.
 
 Thread counts: every worker runs with OMP / MKL / OpenBLAS / torch threads = 1 (set in the
 environment the workers inherit, before they import numpy or torch), so ``--jobs N`` uses N
@@ -114,6 +115,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     """Run (or resume, or skip) one run; never raises for a failure of the run itself."""
     _single_threaded()
     from sprlcli import config as cfgmod
+    from sprlcli.progress import LineLog, budget_line
     from sprlcli.runs import RunDir
     from sprlcli.training import train
 
@@ -136,8 +138,10 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
                 f"{task['run_id']} (pid {os.getpid()})",
                 flush=True,
             )
+            print(budget_line(cfg, iterations_done(path) if resumed else 0), flush=True)
             try:
-                train(cfg, run, resume=resumed)
+                # One line per finished iteration, so `tail -f log.txt` follows a slow run.
+                train(cfg, run, resume=resumed, on_event=LineLog().event)
             except Exception:
                 traceback.print_exc()
                 raise

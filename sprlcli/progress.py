@@ -1,32 +1,194 @@
-"""The progress bar of ``sprl train`` (rich, on stderr, off when not a terminal)."""
+"""What ``sprl train`` shows while it runs, all on stderr (stdout is for data and ``--json``).
+
+* :func:`budget_line`: the first line, with the resolved budget (iterations x env steps), so
+  a default never runs silently (``--steps-per-iteration 1000`` alone still means 200
+  iterations);
+* :class:`TrainProgress`: on a terminal, a rich bar that names what the loop is doing
+  (learning / updating curriculum / evaluating / checkpointing), with labelled columns and an
+  ETA that counts every part of an iteration;
+* :class:`LineLog`: anywhere else (stderr redirected, a reproduction's ``log.txt``), one line
+  per finished iteration.
+
+Both receive the events of :func:`sprlcli.training.train` (``start``, ``steps``, ``phase``,
+``iteration``, ``done``).
+"""
 
 from __future__ import annotations
 
-from typing import Any
+import math
+import sys
+import time
+from collections.abc import Callable
+from typing import Any, TextIO
 
 from rich.console import Console
 from rich.progress import (
     BarColumn,
-    MofNCompleteColumn,
     Progress,
+    ProgressColumn,
     TextColumn,
     TimeElapsedColumn,
-    TimeRemainingColumn,
 )
+from rich.text import Text
+
+
+def budget_line(cfg: Any, done: int = 0) -> str:
+    """The resolved budget of a run config, e.g. '200 iterations x 4,096 env steps = ...'."""
+    t = cfg.train
+    total = t.iterations * t.steps_per_iteration
+    text = (
+        f"{t.iterations} iterations x {t.steps_per_iteration:,} env steps = {total:,} env steps"
+        f" ({cfg.env.name} {cfg.env.target}, {cfg.agent.name}, {cfg.curriculum.name}, "
+        f"{t.n_envs} envs, seed {t.seed}, device {t.device}; evaluation every "
+        f"{t.eval_every or t.iterations} on {t.eval_episodes} episodes; no curriculum update "
+        f"in the first {t.n_offset})"
+    )
+    if done:
+        text = f"resuming after iteration {done}: {text}"
+    return text
+
+
+def format_duration(seconds: float | None) -> str:
+    """H:MM:SS, or '?' when unknown."""
+    if seconds is None or not math.isfinite(seconds):
+        return "?"
+    s = int(round(max(0.0, seconds)))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class Eta:
+    """Time left, counting every part of an iteration (learning, update, evaluation, saving).
+
+    Once an iteration of this process has finished, the estimate is the mean wall time per
+    finished iteration times the iterations left, less the time already spent in the current
+    one; during the first iteration only the env-step rate is known, so it extrapolates that.
+    """
+
+    def __init__(
+        self,
+        iterations: int,
+        steps_per_iteration: int,
+        done: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.iterations = iterations
+        self.steps_per_iteration = steps_per_iteration
+        self.done = done
+        self.clock = clock
+        self.started = self.iteration_started = clock()
+        self.finished_here = 0
+        self.steps_here = 0
+
+    def add_steps(self, n: int) -> None:
+        self.steps_here += n
+
+    def iteration_finished(self, iteration: int) -> None:
+        self.done = iteration
+        self.finished_here += 1
+        self.iteration_started = self.clock()
+
+    def remaining(self) -> float | None:
+        now = self.clock()
+        left = self.iterations - self.done
+        if left <= 0:
+            return 0.0
+        if self.finished_here:
+            per_iteration = (self.iteration_started - self.started) / self.finished_here
+            return max(0.0, per_iteration * left - (now - self.iteration_started))
+        if self.steps_here and now > self.started:
+            rate = self.steps_here / (now - self.started)
+            return (left * self.steps_per_iteration - self.steps_here) / rate
+        return None
+
+
+def _num(value: Any, spec: str = ".3g") -> str:
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+        return format(value, spec)
+    return "-"
+
+
+def iteration_line(data: dict[str, Any], iterations: int, total_steps: int, eta: str) -> str:
+    """One finished iteration (an 'iteration' event) as a plain line."""
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
+    seconds = " ".join(
+        f"{label} {_num(data.get(key), '.2f')}s"
+        for label, key in (
+            ("learn", "learn_s"),
+            ("update", "update_s"),
+            ("eval", "eval_s"),
+            ("ckpt", "checkpoint_s"),
+        )
+    )
+    return (
+        f"[{stamp}] it {data['iteration']}/{iterations}"
+        f" | env steps {data['env_steps']:,}/{total_steps:,}"
+        f" | J train {_num(data.get('train_discounted_return'))}"
+        f" eval {_num(data.get('eval_discounted_return'))}"
+        f" | success train {_num(data.get('train_success_rate'), '.2f')}"
+        f" eval {_num(data.get('eval_success_rate'), '.2f')}"
+        f" | curriculum {data.get('curriculum_phase') or '-'}"
+        f" | {seconds} | ETA {eta}"
+    )
+
+
+class LineLog:
+    """One line per finished iteration on ``stream`` (default: stderr), flushed at once."""
+
+    def __init__(self, stream: TextIO | None = None) -> None:
+        self.stream = stream
+        self.eta: Eta | None = None
+        self.total_steps = 0
+        self.iterations = 0
+
+    def __enter__(self) -> LineLog:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        pass
+
+    def event(self, kind: str, data: dict[str, Any]) -> None:
+        if kind == "start":
+            self.iterations = data["iterations"]
+            self.total_steps = data["iterations"] * data["steps_per_iteration"]
+            self.eta = Eta(data["iterations"], data["steps_per_iteration"], data["iteration"])
+        elif kind == "steps" and self.eta is not None:
+            self.eta.add_steps(data["n"])
+        elif kind == "iteration" and self.eta is not None:
+            self.eta.iteration_finished(data["iteration"])
+            line = iteration_line(
+                data, self.iterations, self.total_steps, format_duration(self.eta.remaining())
+            )
+            stream = self.stream or sys.stderr  # looked up late: the launcher swaps stderr
+            print(line, file=stream, flush=True)
+
+
+class _EtaColumn(ProgressColumn):
+    """'ETA H:MM:SS' from an :class:`Eta`, recomputed at every refresh."""
+
+    def __init__(self, holder: TrainProgress) -> None:
+        super().__init__()
+        self.holder = holder
+
+    def render(self, task: Any) -> Text:
+        eta = self.holder.eta
+        return Text(f"ETA {format_duration(eta.remaining() if eta else None)}")
 
 
 class TrainProgress:
-    """Receives :func:`sprlcli.training.train` events and draws iterations and env steps."""
+    """A rich bar on a terminal: phase, env steps, iteration, last J, elapsed and ETA."""
 
     def __init__(self, console: Console, enabled: bool = True) -> None:
         self.enabled = enabled
+        self.eta: Eta | None = None
         self.progress = Progress(
-            TextColumn("[bold]{task.description}"),
+            TextColumn("[bold]{task.description:<19}"),
             BarColumn(),
-            MofNCompleteColumn(),
+            TextColumn("it {task.fields[it]}"),
+            TextColumn("env steps {task.completed:,.0f}/{task.total:,.0f}"),
             TextColumn("{task.fields[info]}"),
+            TextColumn("elapsed"),
             TimeElapsedColumn(),
-            TimeRemainingColumn(),
+            _EtaColumn(self),
             console=console,
             disable=not enabled,
         )
@@ -43,14 +205,37 @@ class TrainProgress:
         if not self.enabled:
             return
         if kind == "start":
-            total = data["iterations"] * data["steps_per_iteration"]
-            done = data["iteration"] * data["steps_per_iteration"]
-            self.task = self.progress.add_task("env steps", total=total, completed=done, info="")
-        elif kind == "steps" and self.task is not None:
+            spi = data["steps_per_iteration"]
+            self.iterations = data["iterations"]
+            self.eta = Eta(data["iterations"], spi, data["iteration"])
+            self.task = self.progress.add_task(
+                "starting",
+                total=data["iterations"] * spi,
+                completed=data.get("env_steps", data["iteration"] * spi),
+                it=f"{data['iteration']}/{self.iterations}",
+                info="J -",
+            )
+        elif self.task is None:
+            return
+        elif kind == "steps":
+            self.eta.add_steps(data["n"])
             self.progress.advance(self.task, data["n"])
-        elif kind == "iteration" and self.task is not None:
+        elif kind == "phase":
+            self.progress.update(self.task, description=data["phase"])
+        elif kind == "iteration":
+            self.eta.iteration_finished(data["iteration"])
             ret = data.get("eval_discounted_return", data.get("train_discounted_return"))
-            info = f"it {data['iteration']}"
-            if isinstance(ret, float):
-                info += f" J={ret:.3g}"
-            self.progress.update(self.task, info=info)
+            which = "eval" if "eval_discounted_return" in data else "train"
+            self.progress.update(
+                self.task,
+                completed=data["env_steps"],
+                it=f"{data['iteration']}/{self.iterations}",
+                info=f"J {which} {_num(ret)}",
+            )
+        elif kind == "done":
+            self.progress.update(self.task, description="done")
+
+
+def make_display(console: Console, bar: bool) -> TrainProgress | LineLog:
+    """The bar on a terminal (``bar``), else one line per iteration on stderr."""
+    return TrainProgress(console) if bar else LineLog()

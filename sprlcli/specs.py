@@ -46,6 +46,13 @@ def _seed_list(v: Any) -> Any:
     return v
 
 
+def _logger_list(v: Any) -> list[str] | None:
+    """``csv`` first, known names only (``None``: a profile that keeps the spec's)."""
+    from sprlcli.loggers import normalize
+
+    return None if v is None else normalize(v)
+
+
 class EnvSpec(_Strict):
     name: str = Field(description="env plugin")
     params: dict[str, Any] = Field(default_factory=dict, description="env parameters")
@@ -88,6 +95,11 @@ class TrainSpec(_Strict):
     checkpoint_every: int = Field(1, ge=1)
     threads: int = Field(1, ge=1)
     device: str = "cpu"
+    loggers: list[str] = Field(
+        default_factory=lambda: ["csv"], description="csv (always), tensorboard, wandb"
+    )
+
+    _loggers = field_validator("loggers", mode="before")(_logger_list)
 
 
 class ProfileSpec(_Strict):
@@ -101,6 +113,7 @@ class ProfileSpec(_Strict):
     eval_every: int | None = Field(None, ge=0)
     eval_episodes: int | None = Field(None, ge=1)
     checkpoint_every: int | None = Field(None, ge=1)
+    loggers: list[str] | None = Field(None, description="replaces train.loggers")
     seeds: list[int] | None = None
     curricula: list[str] | None = Field(None, description="subset of the spec's curricula")
     targets: list[str] | None = Field(None, description="subset of the spec's targets")
@@ -113,6 +126,7 @@ class ProfileSpec(_Strict):
     )
 
     _seeds = field_validator("seeds", mode="before")(_seed_list)
+    _loggers = field_validator("loggers", mode="before")(_logger_list)
 
 
 # The metric names sprlcli.evaluation reports (EvalResult.metrics) and the training rows carry.

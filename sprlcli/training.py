@@ -38,6 +38,15 @@ from sprlcli.runs import RunDir, save_snapshot_npz
 from sprlcli.vecenv import CurriculumVecEnv
 
 Progress = Callable[[str, dict[str, Any]], None]
+# What the loop is doing, as 'phase' events report it.
+PHASE_LEARN = "learning"
+PHASE_UPDATE = "updating curriculum"
+PHASE_EVAL = "evaluating"
+PHASE_CHECKPOINT = "checkpointing"
+
+
+def _ignore(kind: str, data: dict[str, Any]) -> None:
+    pass
 
 
 @dataclass
@@ -79,6 +88,7 @@ class Session:
     rows: list[dict[str, Any]] = field(default_factory=list)
     updates: list[dict[str, Any]] = field(default_factory=list)
     iteration: int = 0
+    curriculum_phase: str = ""  # what the last update did, for progress displays
 
     @classmethod
     def build(cls, cfg: RunConfig) -> Session:
@@ -187,9 +197,20 @@ class Session:
             out.update({prefix + k: v for k, v in res.metrics().items()})
         return out
 
-    def run_iteration(self, callback: BaseCallback | None = None) -> dict[str, Any]:
+    def run_iteration(
+        self, callback: BaseCallback | None = None, on_event: Progress | None = None
+    ) -> dict[str, Any]:
+        """One iteration of Algorithm 1; its metrics row (also appended to ``rows``).
+
+        ``on_event('phase', {'phase': ...})`` is told when learning, the curriculum update and
+        the evaluation start, so a display can show what the loop is doing. ``curriculum_phase``
+        is left saying what the curriculum did (its update log's ``phase``, or ``offset`` /
+        ``update``).
+        """
+        emit = on_event or _ignore
         t = self.cfg.train
         start = time.perf_counter()
+        emit("phase", {"phase": PHASE_LEARN})
         self.agent.learn(t.steps_per_iteration, callback=callback)
         learn_s = time.perf_counter() - start
         batch = self.vec.pop_finished_batch(self.env.context_space.dim)
@@ -203,17 +224,24 @@ class Session:
             "train_return": _mean(batch.returns),
             "train_success_rate": _mean(batch.successes),
         }
-        update_s = 0.0
+        update_s = eval_s = 0.0
+        self.curriculum_phase = "offset"
         if self.iteration > t.n_offset:
+            emit("phase", {"phase": PHASE_UPDATE})
             u0 = time.perf_counter()
             info = self.curriculum.update(batch) or {}
             update_s = time.perf_counter() - u0
             self.updates.append({"iteration": self.iteration, **info})
             row.update({f"cur_{k}": v for k, v in info.items() if _is_scalar(v)})
+            self.curriculum_phase = str(info.get("phase", "update"))
         last = self.iteration == t.iterations
         if last or (t.eval_every and self.iteration % t.eval_every == 0):
+            emit("phase", {"phase": PHASE_EVAL})
+            e0 = time.perf_counter()
             row.update(self.evaluate_now())
+            eval_s = time.perf_counter() - e0
         row.update({"learn_s": round(learn_s, 3), "update_s": round(update_s, 4)})
+        row["eval_s"] = round(eval_s, 3)
         row["time_s"] = round(time.perf_counter() - start, 3)
         self.rows.append(row)
         return row
@@ -245,6 +273,21 @@ class _StepCallback(BaseCallback):
         return True
 
 
+def _timed_save(save: Callable[[str], None], row: dict[str, Any]) -> Callable[[str], None]:
+    """``save`` that records its duration as ``row["checkpoint_s"]``.
+
+    RunDir.save_checkpoint saves the agent first and pickles the loop state (whose ``rows``
+    hold this very dict) after it, so the checkpoint carries the time as well.
+    """
+
+    def timed(path: str) -> None:
+        t0 = time.perf_counter()
+        save(path)
+        row["checkpoint_s"] = round(time.perf_counter() - t0, 3)
+
+    return timed
+
+
 def train(
     cfg: RunConfig,
     run: RunDir,
@@ -254,12 +297,19 @@ def train(
 ) -> Session:
     """Train ``cfg`` into ``run``; with ``resume`` continue from its last checkpoint.
 
-    ``on_event(kind, data)`` receives 'start', 'steps' (env steps done), 'iteration' (the
-    metrics row) and 'done' events for progress displays. A ``session`` already built from
-    ``cfg`` may be passed (the CLI builds it before creating the run directory, so a config
-    that fails to build leaves nothing on disk).
+    ``on_event(kind, data)`` receives 'start', 'steps' (env steps done), 'phase' (learning,
+    updating curriculum, evaluating, checkpointing), 'iteration' (the metrics row plus
+    ``curriculum_phase``) and 'done' events for progress displays. A ``session`` already built
+    from ``cfg`` may be passed (the CLI builds it before creating the run directory, so a
+    config that fails to build leaves nothing on disk).
+
+    A row's ``checkpoint_s`` is the time to write the agent into its checkpoint (weights,
+    optimiser, replay buffer: nearly all of it); it is known before the loop state that holds
+    the row is pickled, so a resumed run keeps it too.
     """
-    emit = on_event or (lambda kind, data: None)
+    from sprlcli.loggers import RunLogger
+
+    emit = on_event or _ignore
     session = session or Session.build(cfg)
     t = cfg.train
     if resume:
@@ -278,23 +328,38 @@ def train(
             "iteration": session.iteration,
             "iterations": t.iterations,
             "steps_per_iteration": t.steps_per_iteration,
+            "env_steps": session.vec.total_steps,
         },
     )
     callback = _StepCallback(lambda n: emit("steps", {"n": n})) if on_event else None
+    logger = None
     try:
+        logger = RunLogger.open(
+            t.loggers, run.path, cfg.model_dump(mode="json"), session.vec.total_steps
+        )
+        if logger is not None:
+            session.agent.set_logger(logger.sb3)
         while session.iteration < t.iterations:
-            row = session.run_iteration(callback)
+            row = session.run_iteration(callback, on_event)
             session.snapshot(run)
             last = session.iteration == t.iterations
+            row["checkpoint_s"] = 0.0
             if last or session.iteration % t.checkpoint_every == 0:
-                run.save_checkpoint(session.iteration, session.state(), session.agent.save)
+                emit("phase", {"phase": PHASE_CHECKPOINT})
+                run.save_checkpoint(
+                    session.iteration, session.state(), _timed_save(session.agent.save, row)
+                )
                 run.write_metrics(session.rows)
                 run.write_updates(session.updates)
-            emit("iteration", row)
+            if logger is not None:
+                logger.write_row(row)
+            emit("iteration", {**row, "curriculum_phase": session.curriculum_phase})
         run.final_model.parent.mkdir(parents=True, exist_ok=True)
         session.agent.save(str(run.final_model), include_buffers=False)
         run.mark_complete()
         emit("done", {})
     finally:
+        if logger is not None:
+            logger.close()
         session.vec.close()
     return session

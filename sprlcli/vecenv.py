@@ -2,12 +2,14 @@
 
 It adds to a :class:`sprlcli.api.BatchEnv` what Algorithm 1 needs: at every reset of a slot
 a context is drawn from the curriculum (batched over the slots that reset together), every
-finished episode becomes one :class:`EpisodeRecord` (exactly once), and the horizon is
+finished episode becomes one :class:`EpisodeRecord` (exactly once) and a Monitor-style
+``info["episode"]`` (``r``, ``l``, ``t``) for SB3's episode statistics, and the horizon is
 enforced uniformly. Success of an episode means the env reported success at any step.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -54,6 +56,7 @@ class CurriculumVecEnv(VecEnv):
         # Per step with finished episodes: (contexts, disc, ret, success, len, initial_obs).
         self._finished: list[tuple[np.ndarray, ...]] = []
         self.total_steps = 0
+        self._t0 = time.perf_counter()  # Monitor's "t": seconds since the env was made
 
     # -- VecEnv API ---------------------------------------------------------------------------
 
@@ -103,11 +106,15 @@ class CurriculumVecEnv(VecEnv):
             terminal = obs[idx]  # fancy indexing copies: the resets below overwrite obs[idx]
             time_limit = (trunc[idx] & ~term[idx]).tolist()
             success = self._success[idx].tolist()
+            returns, lengths = self._ret[idx].tolist(), self._len[idx].tolist()
+            elapsed = round(time.perf_counter() - self._t0, 6)
             for j, i in enumerate(idx.tolist()):
                 infos[i] = {
                     "terminal_observation": terminal[j],
                     "TimeLimit.truncated": time_limit[j],
                     "is_success": success[j],
+                    # Monitor's record, so SB3's ep_info_buffer (rollout/ep_rew_mean) fills.
+                    "episode": {"r": returns[j], "l": lengths[j], "t": elapsed},
                 }
             self._obs = obs
             self._reset_slots(idx)

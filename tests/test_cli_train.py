@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 SMALL = ["--steps-per-iteration", "512", "--n-envs", "4", "--set", "train.eval_episodes=8"]
-TIME_COLUMNS = {"learn_s", "update_s", "time_s"}
+TIME_COLUMNS = {"learn_s", "update_s", "eval_s", "checkpoint_s", "time_s"}
 
 
 def read_rows(run: Path) -> list[dict[str, str]]:

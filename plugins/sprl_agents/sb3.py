@@ -13,6 +13,8 @@ import contextlib
 import difflib
 import inspect
 import os
+import re
+import warnings
 from collections.abc import Iterator
 from typing import Any, ClassVar
 
@@ -73,6 +75,12 @@ class SB3Params(PluginParams):
     def _known_keys(self) -> SB3Params:
         allowed = sb3_parameters(self.algo)
         for key, value in (self.model_extra or {}).items():
+            if key == "tensorboard_log":
+                raise ValueError(
+                    "tensorboard_log is not an agent parameter in sprl: use --logger "
+                    "tensorboard (train.loggers), which writes RUN/tensorboard/ with the "
+                    "metrics rows and SB3's losses, keyed by env steps"
+                )
             if key not in allowed:
                 close = difflib.get_close_matches(key, list(allowed), n=1)
                 hint = f"; did you mean '{close[0]}'?" if close else ""
@@ -83,6 +91,52 @@ class SB3Params(PluginParams):
             self.model_extra[key] = _check_value(self.algo, key, value)
         build_policy_kwargs((self.model_extra or {}).get("policy_kwargs"))  # names must resolve
         return self
+
+    @classmethod
+    def extra_parameters(cls) -> list[dict[str, Any]]:
+        """Every settable SB3 keyword with SB3's default and docstring text, for ``sprl
+        plugins show``; where sprl chooses the default instead, that choice is shown."""
+        docs = _param_docs(cls.algo)
+        rows = []
+        for name, p in sb3_parameters(cls.algo).items():
+            required = p.default is inspect.Parameter.empty
+            default = SPRL_DEFAULTS.get(name, None if required else p.default)
+            ann = p.annotation
+            rows.append(
+                {
+                    "name": name,
+                    "type": ann if isinstance(ann, str) else _hint_name(ann),
+                    "default": default
+                    if isinstance(default, (int, float, str, bool, dict, list)) or default is None
+                    else repr(default),
+                    "required": False,  # the loop supplies what SB3 requires (env, policy)
+                    "description": docs.get(name, ""),
+                }
+            )
+        return rows
+
+
+# Defaults sprl sets where SB3's would not fit the loop (shown by `sprl plugins show`).
+SPRL_DEFAULTS: dict[str, Any] = {
+    "policy_kwargs": DEFAULT_POLICY_KWARGS,
+    "gamma": "the env's gamma",
+    "n_steps": "steps_per_iteration / n_envs (PPO: one rollout per iteration)",
+    "batch_size": "min(64, rollout) for PPO; SB3's for SAC",
+    "gradient_steps": "n_envs for SAC (the single-env replay ratio)",
+}
+
+
+def _hint_name(ann: Any) -> str:
+    if ann is inspect.Parameter.empty:
+        return "any"
+    return ann.__name__ if isinstance(ann, type) else str(ann).replace("typing.", "")
+
+
+def _param_docs(algo: type[BaseAlgorithm]) -> dict[str, str]:
+    """``:param name: text`` entries of an SB3 class docstring, each on one line."""
+    doc = inspect.getdoc(algo) or ""
+    found = re.findall(r":param (\w+):(.*?)(?=\n\s*:param |\n\s*:\w|\Z)", doc, re.DOTALL)
+    return {name: " ".join(text.split()) for name, text in found}
 
 
 class PPOParams(SB3Params):
@@ -151,10 +205,16 @@ class SB3Agent(Agent):
         self.params = params
         self.ctx = ctx
         self.env = env
+        self._logger: Any = None
         kwargs = self.constructor_kwargs(params, ctx)
-        self.model = self.algo(
-            "MlpPolicy", env, seed=ctx.seed, device=ctx.device, verbose=0, **kwargs
-        )
+        with warnings.catch_warnings():
+            # PPO warns when n_steps * n_envs is not a multiple of batch_size; sprl's defaults
+            # and the paper's settings choose that (the last minibatch is smaller), so the
+            # raw UserWarning on every run is noise.
+            warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
+            self.model = self.algo(
+                "MlpPolicy", env, seed=ctx.seed, device=ctx.device, verbose=0, **kwargs
+            )
 
     def constructor_kwargs(self, params: SB3Params, ctx: AgentContext) -> dict[str, Any]:
         kwargs = dict(params.model_extra or {})
@@ -192,6 +252,12 @@ class SB3Agent(Agent):
         # algo.load (not set_parameters) also restores num_timesteps and the schedules'
         # progress, so SAC does not repeat its random warm-up after a resume.
         self.model = self.algo.load(path, env=self.env, device=self.ctx.device)
+        if self._logger is not None:  # a loaded model starts with SB3's default logger
+            self.model.set_logger(self._logger)
+
+    def set_logger(self, logger: Any) -> None:
+        self._logger = logger
+        self.model.set_logger(logger)
 
 
 class PPOAgent(SB3Agent):
