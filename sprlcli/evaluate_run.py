@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 from pathlib import Path
 from typing import Any
 
@@ -15,9 +16,20 @@ from sprlcli.training import Session
 
 
 def evaluate_run(
-    run_dir: Path, episodes: int | None = None, seed: int = 0, use_checkpoint: bool = False
+    run_dir: Path,
+    episodes: int | None = None,
+    seed: int = 0,
+    use_checkpoint: bool = False,
+    target: str | None = None,
+    stochastic: bool = False,
 ) -> dict[str, Any]:
-    """Metrics per target (the run's target first, then the env's extra targets)."""
+    """Metrics per target: the run's target first, then the env's extra targets, or only
+    ``target`` (any target the env names).
+
+    Per target: the metrics of :meth:`EvalResult.metrics` (means) and ``spread``: mean, std
+    and standard error over episodes of the per-episode metrics. ``stochastic`` samples the
+    policy's actions instead of taking the protocol's (usually deterministic) ones.
+    """
     run = RunDir.open(run_dir)
     cfg = cfgmod.validate(cfgmod.load_yaml(run.config_path), str(run.config_path))
     cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"n_envs": 1})})
@@ -35,18 +47,34 @@ def evaluate_run(
             raise ConfigError(f"{run_dir} has no final model and no checkpoint to evaluate.")
         protocol = session.env.evaluation()
         targets = session.env.targets()
-        names = [cfg.env.target, *[n for n in protocol.extra_targets if n != cfg.env.target]]
-        results: dict[str, Any] = {"run_dir": str(run_dir), "model": model, "targets": {}}
+        if target is not None:
+            if target not in targets:
+                close = difflib.get_close_matches(target, list(targets), n=1)
+                hint = f" Did you mean '{close[0]}'?" if close else ""
+                raise ConfigError(
+                    f"--target {target}: env '{cfg.env.name}' has no such target.{hint} "
+                    f"Allowed: {', '.join(targets)}."
+                )
+            names = [target]
+        else:
+            names = [cfg.env.target, *[n for n in protocol.extra_targets if n != cfg.env.target]]
+        deterministic = protocol.deterministic and not stochastic
+        results: dict[str, Any] = {
+            "run_dir": str(run_dir),
+            "model": model,
+            "policy": "deterministic" if deterministic else "stochastic",
+            "targets": {},
+        }
         for j, name in enumerate(names):
             res = evaluate(
                 session.env,
-                lambda obs: session.agent.predict(obs, deterministic=protocol.deterministic),
+                lambda obs: session.agent.predict(obs, deterministic=deterministic),
                 targets[name],
                 protocol,
                 np.random.default_rng([seed, j]),
                 episodes=episodes or cfg.train.eval_episodes,
             )
-            results["targets"][name] = res.metrics()
+            results["targets"][name] = {**res.metrics(), "spread": res.spread()}
         return results
     finally:
         session.vec.close()

@@ -28,19 +28,47 @@ class EvalResult:
     lengths: np.ndarray
     mastery_threshold: float | None = None
 
-    def metrics(self) -> dict[str, float]:
+    def metrics(self) -> dict[str, float | int]:
         succ = self.successes
-        out = {
+        out: dict[str, float | int] = {
             "discounted_return": float(np.mean(self.discounted_returns)),
             "return": float(np.mean(self.returns)),
             "success_rate": float(np.mean(succ)),
             "length": float(np.mean(self.lengths)),
             "success_length": float(np.mean(self.lengths[succ])) if succ.any() else float("nan"),
-            "episodes": float(len(self.returns)),
+            "episodes": len(self.returns),
         }
         if self.mastery_threshold is not None:
             out["mastered"] = float(np.mean(self.returns > self.mastery_threshold))
         return out
+
+    def spread(self) -> dict[str, dict[str, float]]:
+        """Per-episode metrics as mean, standard deviation and standard error of the mean.
+
+        ``std`` is the sample standard deviation (ddof=1) and ``sem`` = std / sqrt(n); both
+        are NaN for a single episode.
+        """
+        per_episode = {
+            "discounted_return": self.discounted_returns,
+            "return": self.returns,
+            "success_rate": self.successes.astype(float),
+            "length": self.lengths.astype(float),
+        }
+        if self.mastery_threshold is not None:
+            per_episode["mastered"] = (self.returns > self.mastery_threshold).astype(float)
+        return {name: mean_std_sem(x) for name, x in per_episode.items()}
+
+
+def mean_std_sem(x: np.ndarray) -> dict[str, float]:
+    """``{"mean", "std", "sem"}`` of a sample (std with ddof=1; NaN below two values)."""
+    x = np.asarray(x, dtype=float)
+    n = len(x)
+    std = float(np.std(x, ddof=1)) if n > 1 else float("nan")
+    return {
+        "mean": float(np.mean(x)) if n else float("nan"),
+        "std": std,
+        "sem": std / float(np.sqrt(n)) if n > 1 else float("nan"),
+    }
 
 
 def run_episodes(
