@@ -16,6 +16,7 @@ means then decides (p = 0 if the direction holds strictly, else 1).
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
@@ -619,12 +620,51 @@ def plot_contexts(exp: Experiment, out_dir: Path, k: int = 5) -> list[Path]:
     return written
 
 
-def write_outputs(exp: Experiment, report: dict[str, Any], plots: bool = True) -> list[Path]:
-    """report.json, report.md, results.csv, claims.csv and the PNGs into the folder."""
+def inputs_digest(exp: Experiment, plots: bool) -> str:
+    """A digest of everything a report is made from: the experiment and spec files, each run's
+    metrics, completion and snapshots (sizes and modification times), the sprl version and
+    whether plots are drawn. Equal digests mean the written report is still current."""
+    from sprlcli import __version__
+
+    def stat(path: Path) -> str:
+        try:
+            st = path.stat()
+        except OSError:
+            return f"{path.name}:absent"
+        return f"{path.name}:{st.st_size}:{st.st_mtime_ns}"
+
+    h = hashlib.sha256(f"sprl {__version__} plots={plots}".encode())
+    parts = [stat(exp.path / EXPERIMENT_FILE), stat(exp.path / SPEC_COPY)]
+    for r in exp.runs:
+        parts.append(r.run_id)
+        # snapshots/ changes (mtime) whenever an iteration adds a snapshot for the plots.
+        parts += [stat(r.path / name) for name in ("metrics.csv", "COMPLETE", "snapshots")]
+    h.update("\n".join(parts).encode())
+    return h.hexdigest()[:16]
+
+
+def _stored_digest(path: Path) -> str | None:
+    try:
+        return json.loads(path.read_text()).get("inputs_digest")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def write_outputs(
+    exp: Experiment, report: dict[str, Any], plots: bool = True, force: bool = False
+) -> list[Path]:
+    """report.json, report.md, results.csv, claims.csv and the PNGs into the folder.
+
+    Nothing is written (and ``[]`` returned) when report.json records the same
+    :func:`inputs_digest`, i.e. no run changed since, unless ``force``.
+    """
     from sprlcli.runs import atomic_write_text
 
     d = exp.path
-    atomic_write_text(d / "report.json", json.dumps(report, indent=2))
+    digest = inputs_digest(exp, plots)
+    if not force and _stored_digest(d / "report.json") == digest:
+        return []
+    atomic_write_text(d / "report.json", json.dumps({**report, "inputs_digest": digest}, indent=2))
     atomic_write_text(d / "report.md", render_markdown(report))
     atomic_write_text(d / "results.csv", render_csv(report))
     atomic_write_text(d / "claims.csv", render_claims_csv(report))
