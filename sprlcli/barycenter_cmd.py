@@ -326,6 +326,8 @@ def barycenter(
             report["plot_note"] = f" (first two of {d} dimensions)"
     report["seconds"] = {"barycenter": t1 - tb, "w2": t2 - t1, "total": time.perf_counter() - t0}
     if json_out:
-        sys.stdout.write(json.dumps(report, indent=2) + "\n")
+        from sprlcli.output import emit
+
+        emit(json.dumps(report, indent=2))
     else:
         _render_table(report)

@@ -26,6 +26,7 @@ from sprlcli.errors import (
     TrainingDiverged,
     UsageError,
 )
+from sprlcli.output import emit, json_guard
 
 EXIT_CODES_HELP = """Exit codes: 0 ok; 1 runtime failure; 2 usage; 3 config or input error;
 4 plugin error; 5 runs completed but a paper claim failed; 130 interrupted (the last
@@ -84,74 +85,188 @@ def _root(
 # --------------------------------------------------------------------------- train
 
 
+def _plugin_names(kind: str) -> str:
+    """Installed plugin names of ``kind`` for help texts (entry-point metadata, no imports)."""
+    return ", ".join(info.name for info in registry.list_plugins(kind)) or "none installed"
+
+
+# Defaults of sprlcli.config.TrainSection, repeated for help texts (cli.py does not import the
+# config module at start-up; tests/test_watching.py checks that the two agree).
+HELP_DEFAULTS = {"seed": 0, "iterations": 200, "eval_every": 5, "checkpoint_every": 1}
+
+
 @app.command()
+@json_guard
 def train(
-    env: Annotated[str | None, typer.Option(help="Env plugin (sprl plugins list).")] = None,
-    target: Annotated[str | None, typer.Option(help="Named target distribution mu.")] = None,
-    agent: Annotated[str | None, typer.Option(help="Agent plugin (default: the env's).")] = None,
-    curriculum: Annotated[str | None, typer.Option(help="Curriculum plugin.")] = None,
-    seed: Annotated[int | None, typer.Option(help="Root of the run's seed tree.")] = None,
-    iterations: Annotated[int | None, typer.Option(help="Curriculum iterations.")] = None,
-    steps_per_iteration: Annotated[int | None, typer.Option(help="n_step env steps.")] = None,
-    n_envs: Annotated[int | None, typer.Option(help="Envs stepped together.")] = None,
+    env: Annotated[
+        str | None,
+        typer.Option(help=f"Env plugin: {_plugin_names('envs')}. \\[default: point_mass]"),
+    ] = None,
+    target: Annotated[
+        str | None,
+        typer.Option(
+            help="Named target distribution mu (per env: sprl plugins show ENV). "
+            "\\[default: the env's]"
+        ),
+    ] = None,
+    agent: Annotated[
+        str | None,
+        typer.Option(help=f"Agent plugin: {_plugin_names('agents')}. \\[default: the env's]"),
+    ] = None,
+    curriculum: Annotated[
+        str | None,
+        typer.Option(help=f"Curriculum plugin: {_plugin_names('curricula')}. \\[default: default]"),
+    ] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(help=f"Root of the run's seed tree. \\[default: {HELP_DEFAULTS['seed']}]"),
+    ] = None,
+    iterations: Annotated[
+        int | None,
+        typer.Option(help=f"Curriculum iterations. \\[default: {HELP_DEFAULTS['iterations']}]"),
+    ] = None,
+    steps_per_iteration: Annotated[
+        int | None,
+        typer.Option(help="n_step env steps per iteration. \\[default: the env's n_step]"),
+    ] = None,
+    n_envs: Annotated[
+        int | None,
+        typer.Option(
+            help="Envs stepped together (must divide the steps per iteration). \\[default: PPO "
+            "32 or 16, whichever divides n_step and leaves each env a full episode; else 8]"
+        ),
+    ] = None,
+    n_offset: Annotated[
+        int | None,
+        typer.Option(help="Iterations before the first curriculum update. \\[default: the env's]"),
+    ] = None,
+    eval_every: Annotated[
+        int | None,
+        typer.Option(
+            help="Iterations between evaluations on the target (0: only the last). "
+            f"\\[default: {HELP_DEFAULTS['eval_every']}]"
+        ),
+    ] = None,
+    eval_episodes: Annotated[
+        int | None,
+        typer.Option(help="Episodes per evaluation. \\[default: the env's protocol]"),
+    ] = None,
+    checkpoint_every: Annotated[
+        int | None,
+        typer.Option(
+            help=f"Iterations between checkpoints. \\[default: {HELP_DEFAULTS['checkpoint_every']}]"
+        ),
+    ] = None,
+    device: Annotated[
+        str | None,
+        typer.Option(
+            help="Torch device of the agent: cpu, cuda, cuda:N or auto; an absent device is an "
+            "error. \\[default: cpu]"
+        ),
+    ] = None,
+    logger: Annotated[
+        str | None,
+        typer.Option(
+            "--logger",
+            help="Where metrics go, comma separated: csv (metrics.csv, always written), "
+            "tensorboard (RUN/tensorboard), wandb (W&B; WANDB_MODE=offline works). "
+            "\\[default: csv]",
+        ),
+    ] = None,
     config: Annotated[Path | None, typer.Option(help="YAML config; flags override it.")] = None,
     set_: Annotated[
         list[str] | None,
         typer.Option(
-            "--set", help="Override any parameter: agent.learning_rate=1e-4 (repeatable)."
+            "--set",
+            help="Override any parameter: agent.learning_rate=1e-4 (repeatable; names: sprl "
+            "plugins show NAME).",
         ),
     ] = None,
-    out_dir: Annotated[Path | None, typer.Option("--out", help="Run directory.")] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", help="Run directory. \\[default: runs/ENV-TARGET-CURRICULUM-seedN]"),
+    ] = None,
     resume: Annotated[Path | None, typer.Option(help="Continue the run in this directory.")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
+    print_config: Annotated[
+        bool,
+        typer.Option(
+            "--print-config", help="Print the resolved config (YAML) and exit; writes nothing."
+        ),
+    ] = False,
     json_out: Annotated[
-        bool, typer.Option("--json", help="Print the final metrics as JSON.")
+        bool,
+        typer.Option(
+            "--json",
+            help="Print the final metrics as JSON; stdout then carries only that JSON.",
+        ),
     ] = False,
 ) -> None:
-    """Train an agent with a curriculum (Algorithm 1) into a run directory."""
+    """Train an agent with a curriculum (Algorithm 1) into a run directory.
+
+    Progress goes to stderr: a bar on a terminal, else one line per iteration.
+    """
     from sprlcli import config as cfgmod
-    from sprlcli.progress import TrainProgress
+    from sprlcli.progress import budget_line, make_display
     from sprlcli.runs import RunDir
     from sprlcli.training import Session
     from sprlcli.training import train as run_training
 
+    flags = {
+        "env.name": env,
+        "env.target": target,
+        "agent.name": agent,
+        "curriculum.name": curriculum,
+        "train.seed": seed,
+        "train.iterations": iterations,
+        "train.steps_per_iteration": steps_per_iteration,
+        "train.n_envs": n_envs,
+        "train.n_offset": n_offset,
+        "train.eval_every": eval_every,
+        "train.eval_episodes": eval_episodes,
+        "train.checkpoint_every": checkpoint_every,
+        "train.device": device,
+        "train.loggers": logger,
+    }
     if resume is not None:
         from sprlcli.resume import prepare_resume
 
-        given = [env, target, agent, curriculum, seed, steps_per_iteration, n_envs, config, out_dir]
-        if any(v is not None for v in given) or set_ or overwrite:
+        given = [v for k, v in flags.items() if k != "train.iterations"]
+        if any(v is not None for v in [*given, config, out_dir]) or set_ or overwrite:
             raise UsageError(
                 "--resume continues a run with its saved config; only --iterations may be "
                 "given with it (to extend the run)."
             )
+        if print_config:
+            raise UsageError(
+                f"--print-config shows a new run's config; a run's own is {resume}/config.yaml."
+            )
         run, cfg, session = prepare_resume(resume, iterations, sys.argv)
         if session is None:
             err.print(f"{run.path} is already complete.")
+            if json_out:
+                emit(json.dumps({"run_dir": str(run.path), "final": _final_from_csv(run)}))
             return
     else:
         file_data = cfgmod.load_yaml(config) if config else {}
-        flags = {
-            "env.name": env,
-            "env.target": target,
-            "agent.name": agent,
-            "curriculum.name": curriculum,
-            "train.seed": seed,
-            "train.iterations": iterations,
-            "train.steps_per_iteration": steps_per_iteration,
-            "train.n_envs": n_envs,
-        }
         where = f"{config}" if config else "the command line"
         raw = cfgmod.build_raw(file_data, flags, set_ or [])
         cfg = cfgmod.resolve(cfgmod.validate(raw, where), where)
+        if print_config:
+            emit(cfgmod.to_yaml(cfg))
+            return
         path = out_dir or _default_run_dir(cfg)
         RunDir.check_free(path, overwrite)
         session = Session.build(cfg)
         run = RunDir.create(path, cfg, sys.argv, overwrite=overwrite)
-    show = not json_out and err.is_terminal
+    err.print(
+        Text(f"run directory {run.path}: {budget_line(cfg, session.iteration)}"),
+        soft_wrap=True,
+    )
     try:
-        with TrainProgress(err, enabled=show) as progress:
-            if not json_out:
-                err.print(f"run directory: {run.path}")
+        # With --json, stderr gets plain lines too: a script that captures it reads lines,
+        # not a redrawn bar.
+        with make_display(err, bar=err.is_terminal and not json_out) as progress:
             session = run_training(cfg, run, on_event=progress.event, session=session)
     except KeyboardInterrupt:
         done = session.rows[-1]["iteration"] if session.rows else 0
@@ -169,9 +284,27 @@ def train(
         raise TrainingDiverged(f"{exc.message} {kept}") from None
     final = session.rows[-1] if session.rows else {}
     if json_out:
-        print(json.dumps({"run_dir": str(run.path), "final": jsonable(final)}))
+        emit(json.dumps({"run_dir": str(run.path), "final": jsonable(final)}))
     else:
         _print_row_table(final, f"final iteration of {run.path}")
+
+
+def _final_from_csv(run) -> dict[str, Any]:
+    """The last metrics.csv row with numbers typed (integers stay integers) for JSON."""
+    rows = run.read_metrics()
+    return {k: _typed(v) for k, v in rows[-1].items()} if rows else {}
+
+
+def _typed(text: str) -> int | float | str | None:
+    if text in ("", None):
+        return None
+    for kind in (int, float):
+        try:
+            value = kind(text)
+        except ValueError:
+            continue
+        return jsonable(value)
+    return text
 
 
 def jsonable(obj: Any) -> Any:
@@ -206,10 +339,27 @@ def _print_row_table(row: dict[str, Any], title: str) -> None:
 
 
 @app.command()
+@json_guard
 def evaluate(
     run_dir: Annotated[Path, typer.Argument(help="A run directory written by sprl train.")],
-    episodes: Annotated[int | None, typer.Option(min=1, help="Episodes per target.")] = None,
+    episodes: Annotated[
+        int | None,
+        typer.Option(min=1, help="Episodes per target. \\[default: the run's train.eval_episodes]"),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the evaluation contexts.")] = 0,
+    target: Annotated[
+        str | None,
+        typer.Option(
+            help="Evaluate on this target of the env only. \\[default: the run's target, then "
+            "the env's extra targets]"
+        ),
+    ] = None,
+    stochastic: Annotated[
+        bool,
+        typer.Option(
+            "--stochastic", help="Sample the policy's actions instead of the deterministic ones."
+        ),
+    ] = False,
     checkpoint: Annotated[
         bool, typer.Option(help="Use the latest checkpoint even if a final model exists.")
     ] = False,
@@ -217,27 +367,54 @@ def evaluate(
         bool, typer.Option("--json", help="Print JSON instead of a table.")
     ] = False,
 ) -> None:
-    """Evaluate a run's agent on its target (and the env's extra targets)."""
+    """Evaluate a run's agent on its target (and the env's extra targets).
+
+    Shows each metric's mean ± standard deviation over episodes and the standard error of
+    the mean (s.e.).
+    """
     from sprlcli.evaluate_run import evaluate_run
 
-    results = evaluate_run(run_dir, episodes=episodes, seed=seed, use_checkpoint=checkpoint)
+    results = evaluate_run(
+        run_dir,
+        episodes=episodes,
+        seed=seed,
+        use_checkpoint=checkpoint,
+        target=target,
+        stochastic=stochastic,
+    )
     if json_out:
-        print(json.dumps(jsonable(results), indent=2))
+        emit(json.dumps(jsonable(results), indent=2))
         return
-    table = Table(title=f"evaluation of {run_dir} ({results['model']})")
+    title = f"evaluation of {run_dir} ({results['model']}, {results['policy']} policy)"
+    table = Table(title=title)
     table.add_column("metric")
     names = list(results["targets"])
     for name in names:
         table.add_column(f"target {name}", justify="right")
-    for m in next(iter(results["targets"].values())):
-        table.add_row(m, *[f"{results['targets'][n][m]:.4g}" for n in names])
+    first = results["targets"][names[0]]
+    for m in (k for k in first if k != "spread"):
+        table.add_row(m, *[_metric_cell(results["targets"][n], m) for n in names])
     out.print(table)
+    out.print("mean ± standard deviation over episodes (s.e.: standard error of the mean)")
+
+
+def _metric_cell(res: dict[str, Any], metric: str) -> str:
+    """'mean ± std (s.e. sem)' where the metric has a per-episode spread, else the value."""
+    spread = res.get("spread", {}).get(metric)
+    value = res[metric]
+    if spread is None:
+        return f"{value:.4g}" if isinstance(value, float) else str(value)
+    std, sem = spread["std"], spread["sem"]
+    if not np.isfinite(std):
+        return f"{spread['mean']:.4g}"
+    return f"{spread['mean']:.4g} ± {std:.3g} (s.e. {sem:.2g})"
 
 
 # --------------------------------------------------------------------------- plugins
 
 
 @plugins_app.command("list")
+@json_guard
 def plugins_list(
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
@@ -254,7 +431,7 @@ def plugins_list(
         for info in registry.list_plugins(kind)
     ]
     if json_out:
-        print(json.dumps(rows, indent=2))
+        emit(json.dumps(rows, indent=2))
         return
     table = Table(title="sprl plugins")
     for col in ("kind", "name", "entry_point", "distribution", "version"):
@@ -265,6 +442,7 @@ def plugins_list(
 
 
 @plugins_app.command("check")
+@json_guard
 def plugins_check(
     name: Annotated[str | None, typer.Argument(help="Check only this plugin.")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
@@ -281,7 +459,7 @@ def plugins_check(
             )
     results = registry.check(name=name)
     if json_out:
-        print(
+        emit(
             json.dumps(
                 [
                     {
@@ -313,6 +491,77 @@ def plugins_check(
             err.print(Text(f"warning: {r.error}"), soft_wrap=True)
     if name is not None and broken:
         raise PluginError(broken[0].error or "broken plugin")
+
+
+@plugins_app.command("show")
+@json_guard
+def plugins_show(
+    name: Annotated[str, typer.Argument(help="An env, agent or curriculum (sprl plugins list).")],
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """A plugin's parameters (type, default, description); for an env also its targets,
+    budget defaults and the paper's per-agent and per-curriculum hyperparameters."""
+    from sprlcli.plugin_info import describe
+
+    found = describe(name)
+    if json_out:
+        emit(json.dumps(jsonable(found), indent=2))
+        return
+    for d in found:
+        _render_plugin(d)
+
+
+def _short(value: Any, width: int = 60) -> str:
+    text = value if isinstance(value, str) else json.dumps(jsonable(value))
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def _render_plugin(d: dict[str, Any]) -> None:
+    out.print(
+        Text.assemble(
+            (f"{d['kind']} {d['name']}", "bold"), f"  ({d['entry_point']}, {d['distribution']})"
+        )
+    )
+    if d["summary"]:
+        out.print(Text(d["summary"]))
+    table = Table(title=f"parameters (--set {d['set_prefix']}NAME=VALUE)", title_justify="left")
+    for col in ("name", "type", "default", "description"):
+        table.add_column(col, overflow="fold")
+    for p in d["parameters"]:
+        default = "(required)" if p["required"] else _short(p["default"], 40)
+        table.add_row(p["name"], p["type"], default, p["description"])
+    if d["parameters"]:
+        out.print(table)
+    else:
+        out.print("parameters: none")
+    if d["kind"] != "env":
+        return
+    space = d["context_space"]
+    bounds = ", ".join(
+        f"{n} in [{lo:g}, {hi:g}]"
+        for n, lo, hi in zip(space["names"], space["low"], space["high"], strict=True)
+    )
+    out.print(f"contexts: {bounds}")
+    defaults = ", ".join(f"{k} {_short(v, 40)}" for k, v in d["defaults"].items())
+    out.print(f"defaults: {defaults}")
+    targets = Table(title="targets (--target NAME)", title_justify="left")
+    for col in ("target", "distribution", "parameters"):
+        targets.add_column(col, overflow="fold")
+    for tname, dist in d["targets"].items():
+        attrs = {k: v for k, v in dist.items() if k != "type"}
+        targets.add_row(tname, dist["type"], _short(attrs, 80))
+    out.print(targets)
+    paper = Table(
+        title="paper defaults (filled into a run's resolved config)", title_justify="left"
+    )
+    for col in ("plugin", "parameters"):
+        paper.add_column(col, overflow="fold")
+    for kind, key in (("agent", "agent_defaults"), ("curriculum", "curriculum_defaults")):
+        for pname, params in d[key].items():
+            paper.add_row(
+                f"{kind} {pname}", ", ".join(f"{k}={_short(v, 40)}" for k, v in params.items())
+            )
+    out.print(paper)
 
 
 # --------------------------------------------------------------------------- render
@@ -368,6 +617,9 @@ def render(
     os.close(fd)
     try:
         plugin.render(tmp, pts, title)
+        from sprlcli.particles_io import umask_mode
+
+        os.chmod(tmp, umask_mode())
         os.replace(tmp, out_path)
     except NotImplementedError as exc:
         raise ConfigError(f"env '{env}' cannot render: {exc}") from None
@@ -383,14 +635,14 @@ def _register_optional_commands() -> None:
     except ImportError:
         pass
     else:
-        app.command("barycenter")(barycenter)
+        app.command("barycenter")(json_guard(barycenter))
     try:
         from sprlcli.reproduce_cmd import report, reproduce
     except ImportError:
         pass
     else:
-        app.command("reproduce")(reproduce)
-        app.command("report")(report)
+        app.command("reproduce")(json_guard(reproduce))
+        app.command("report")(json_guard(report))
 
 
 _register_optional_commands()

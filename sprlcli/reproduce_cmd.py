@@ -20,7 +20,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import typer
 from rich.console import Console
@@ -65,6 +65,18 @@ def _first_difference(a: Any, b: Any, prefix: str = "") -> str:
                 return _first_difference(a.get(k), b.get(k), f"{prefix}{k}.")
         return prefix.rstrip(".")
     return f"{prefix.rstrip('.')}: {a!r} on disk, {b!r} in the spec"
+
+
+def _comparable(cfg: Any) -> dict[str, Any]:
+    """A run config as the "same experiment" check compares it.
+
+    Where metrics are mirrored (``train.loggers``) changes no result, so it is left out: a
+    spec may add TensorBoard to an experiment that is already running. Fields a stored config
+    lacks (written before they existed) compare as their defaults, since validation fills them.
+    """
+    data = cfg.model_dump(mode="json")
+    data["train"].pop("loggers", None)
+    return data
 
 
 def plan(
@@ -123,7 +135,7 @@ def plan(
         state, done = _run_state(path)
         if state in ("complete", "resume"):
             stored = cfgmod.validate(cfgmod.load_yaml(path / "config.yaml"), str(path))
-            a, b = stored.model_dump(mode="json"), cfg.model_dump(mode="json")
+            a, b = _comparable(stored), _comparable(cfg)
             if a != b:
                 raise ConfigError(
                     f"run {r.run_id} in {exp} was made with a different configuration "
@@ -270,7 +282,9 @@ def _print_plan(p: dict[str, Any], json_out: bool) -> None:
         for it in p["items"]
     ]
     if json_out:
-        print(
+        from sprlcli.output import emit
+
+        emit(
             json.dumps(
                 {"experiment": str(p["exp"]), "profile": p["profile"], "runs": rows}, indent=2
             )
@@ -299,9 +313,14 @@ def reproduce(
     name_or_file: Annotated[
         str, typer.Argument(help="A bundled spec (point_mass, maze, ...) or a spec YAML file.")
     ],
-    profile: Annotated[str, typer.Option(help="paper, quick or smoke (or the spec's own).")] = (
-        "paper"
-    ),
+    profile: Annotated[
+        str,
+        typer.Option(
+            help="Budget profile: paper (the paper's), quick (paper budget, fewer seeds and "
+            "curricula), short or smoke (reduced budgets, claims not enforced), or one the spec "
+            "defines (sprl reproduce NAME --dry-run lists the runs)."
+        ),
+    ] = "paper",
     seeds: Annotated[
         str | None, typer.Option(help="Seeds instead of the profile's: 0-2 or 0,3,5-6.")
     ] = None,
@@ -310,7 +329,8 @@ def reproduce(
     ] = None,
     jobs: Annotated[int, typer.Option(help="Runs in parallel (one core each).", min=1)] = 2,
     launcher: Annotated[
-        str, typer.Option(help="local (process pool) or ray (Ray tasks).")
+        Literal["local", "ray"],
+        typer.Option(help="local (a process pool) or ray (Ray tasks; the ray extra)."),
     ] = "local",
     address: Annotated[
         str | None, typer.Option(help="Ray cluster address (default: start a local Ray).")
@@ -335,8 +355,6 @@ def reproduce(
     from sprlcli import launch
     from sprlcli import report as rep
 
-    if launcher not in ("local", "ray"):
-        raise UsageError(f"--launcher '{launcher}': allowed: local, ray.")
     p = plan(name_or_file, profile, seeds, only, out_dir, skip_missing)
     for it in p["items"]:
         if it["state"] == "missing":
@@ -380,7 +398,9 @@ def reproduce(
         report = rep.build_report(exp_obj)
         written = rep.write_outputs(exp_obj, report, plots=plots)
     if json_out:
-        print(
+        from sprlcli.output import emit
+
+        emit(
             json.dumps(
                 {
                     "experiment": str(exp),
@@ -394,7 +414,10 @@ def reproduce(
         rep.render_tables(report, out)
         for r in failed:
             err.print(f"[red]failed[/] {r.run_id}: {r.error} (log: {r.log})")
-        err.print(f"wrote {len(written)} files to {exp} (report.md, plots/)")
+        if written:
+            err.print(f"wrote {len(written)} files to {exp} (report.md, plots/)")
+        else:
+            err.print(f"no run changed; the report files in {exp} are current.")
     if failed:
         return EXIT_RUNS_FAILED
     missing = any(it["state"] == "missing" for it in p["items"])
@@ -410,23 +433,41 @@ def reproduce(
 
 def report(
     exp_dir: Annotated[Path, typer.Argument(help="An experiment folder of sprl reproduce.")],
-    json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
-    format_: Annotated[str, typer.Option("--format", help="table (default), md or csv.")] = "table",
-    plots: Annotated[bool, typer.Option(help="Rewrite the PNG plots.")] = True,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the report as JSON (not with --format).")
+    ] = False,
+    format_: Annotated[
+        Literal["table", "md", "csv"] | None,
+        typer.Option("--format", help="Print as a table, markdown or CSV. [default: table]"),
+    ] = None,
+    plots: Annotated[bool, typer.Option(help="Draw the PNG plots when writing.")] = True,
+    write: Annotated[
+        bool,
+        typer.Option(
+            "--write",
+            help="Rewrite report files and plots even if no run changed since the last report.",
+        ),
+    ] = False,
 ) -> int:
     """Tables, claim checks and plots of an experiment folder, at any time.
 
-    Exit 5 when the experiment is complete and an enforced claim failed, else 0.
+    report.json, report.md, results.csv, claims.csv and plots/ are rewritten only when a run
+    changed since they were written (or with --write). Exit 5 when the experiment is complete
+    and an enforced claim failed, else 0.
     """
     from sprlcli import report as rep
+    from sprlcli.output import emit
 
-    if format_ not in ("table", "md", "csv"):
-        raise UsageError(f"--format '{format_}': allowed: table, md, csv.")
+    if json_out and format_ is not None:
+        raise UsageError(f"--json and --format {format_} both choose the output; give one.")
+    format_ = format_ or "table"
     exp = rep.load_experiment(exp_dir)
     result = rep.build_report(exp)
-    rep.write_outputs(exp, result, plots=plots)
+    written = rep.write_outputs(exp, result, plots=plots, force=write)
+    if not written:
+        err.print(f"no run changed since the last report; its files in {exp_dir} are current.")
     if json_out:
-        print(json.dumps(result, indent=2))
+        emit(json.dumps(result, indent=2))
     elif format_ == "md":
         print(rep.render_markdown(result))
     elif format_ == "csv":
