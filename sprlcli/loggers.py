@@ -17,9 +17,9 @@ all keyed by env steps. Files::
     RUN/wandb/sprl_run_id                   the W&B run id, so a resume continues that W&B run
 
 W&B reads its usual environment (``WANDB_MODE=offline``, ``WANDB_PROJECT``, ``WANDB_ENTITY``,
-``WANDB_API_KEY``); the W&B run's config is the run's resolved config. W&B drops points logged
-again at a step it already passed, so after a kill it keeps the first copy of the iteration
-that was redone, where TensorBoard keeps the second.
+``WANDB_API_KEY``); the W&B run's config is the run's resolved config. W&B ignores points
+logged at a step below the last one it holds, so after a kill it may keep the killed process's
+copy of the iteration that was redone, where TensorBoard keeps the new one.
 """
 
 from __future__ import annotations

@@ -36,12 +36,12 @@ def budget_line(cfg: Any, done: int = 0) -> str:
     """The resolved budget of a run config, e.g. '200 iterations x 4,096 env steps = ...'."""
     t = cfg.train
     total = t.iterations * t.steps_per_iteration
+    when = f"every {t.eval_every} iterations and at the end" if t.eval_every else "at the end"
     text = (
         f"{t.iterations} iterations x {t.steps_per_iteration:,} env steps = {total:,} env steps"
         f" ({cfg.env.name} {cfg.env.target}, {cfg.agent.name}, {cfg.curriculum.name}, "
-        f"{t.n_envs} envs, seed {t.seed}, device {t.device}; evaluation every "
-        f"{t.eval_every or t.iterations} on {t.eval_episodes} episodes; no curriculum update "
-        f"in the first {t.n_offset})"
+        f"{t.n_envs} envs, seed {t.seed}, device {t.device}; evaluation {when} on "
+        f"{t.eval_episodes} episodes; curriculum updates from iteration {t.n_offset + 1})"
     )
     if done:
         text = f"resuming after iteration {done}: {text}"

@@ -11,6 +11,7 @@ Layout::
       checkpoints/iter_XXXXX/    agent weights + loop state (curriculum, RNG, metrics rows)
       checkpoints/LATEST         name of the newest complete checkpoint
       final/model.zip            the final agent
+      tensorboard/, wandb/       with train.loggers (sprlcli.loggers): mirrors of metrics.csv
       COMPLETE                   written last; a run with it is done
 
 A checkpoint directory is built under a temporary name and renamed into place, and LATEST is
