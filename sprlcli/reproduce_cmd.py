@@ -438,7 +438,7 @@ def report(
     ] = False,
     format_: Annotated[
         Literal["table", "md", "csv"] | None,
-        typer.Option("--format", help="Print as a table, markdown or CSV. [default: table]"),
+        typer.Option("--format", help="Print as a table, markdown or CSV. \\[default: table]"),
     ] = None,
     plots: Annotated[bool, typer.Option(help="Draw the PNG plots when writing.")] = True,
     write: Annotated[

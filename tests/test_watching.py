@@ -85,7 +85,7 @@ def test_lines_per_iteration_budget_columns_and_umask(tb_run):
 # --------------------------------------------------------------------------- loggers
 
 
-def test_tensorboard_mirrors_rows_and_sb3_and_a_resume_adds_no_duplicates(tb_run, tmp_path):
+def test_tensorboard_mirrors_rows_and_sb3_and_a_resume_adds_no_duplicates(tb_run, tmp_path, capfd):
     run = tmp_path / "run"
     shutil.copytree(tb_run[0], run)
     tb = run / "tensorboard"
@@ -103,6 +103,10 @@ def test_tensorboard_mirrors_rows_and_sb3_and_a_resume_adds_no_duplicates(tb_run
     steps = [s for s, _ in scalars(tb, "sprl/iteration")]
     assert steps == [512, 1024, 1536]  # the killed process's iteration 3 is purged
     assert [s for s, _ in scalars(tb, "train/value_loss")] == [512, 1024, 1536]
+    code, out, err = cli(capfd, "train", "--resume", str(run), "--json")
+    assert code == 0 and "already complete" in err
+    final = json.loads(out)["final"]  # read back from metrics.csv, integers kept
+    assert final["iteration"] == 3 and isinstance(final["env_steps"], int)
 
 
 def test_wandb_offline_run_dir(tmp_path, monkeypatch):
@@ -191,7 +195,7 @@ def test_help_shows_defaults_and_choices(capfd, monkeypatch):
     reproduce = help_of("reproduce")
     assert "local|ray" in reproduce and "smoke" in reproduce and "[default: paper]" in reproduce
     report = help_of("report")
-    assert "table|md|csv" in report and "--write" in report
+    assert "table|md|csv" in report and "[default: table]" in report and "--write" in report
 
 
 def test_print_config_prints_the_resolved_budget_and_writes_nothing(capfd, tmp_path):
