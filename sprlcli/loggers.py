@@ -161,17 +161,25 @@ def _wandb(run_path: Path, config: dict[str, Any]) -> Any:
     run_id = id_file.read_text().strip() if id_file.exists() else uuid.uuid4().hex[:12]
     if not id_file.exists():
         atomic_write_text(id_file, run_id)
-    run = wandb.init(
-        dir=str(run_path),  # W&B makes RUN/wandb/ inside it
-        id=run_id,
-        resume="allow",
-        name=run_path.resolve().name,
-        project=os.environ.get("WANDB_PROJECT") or "sprl",
-        config=config,
-        # sprl's own lines already go to the terminal / log.txt; W&B capturing the console
-        # would replace file descriptors 1 and 2, which `--json` and the launcher redirect.
-        settings=wandb.Settings(console="off"),
-    )
+    try:
+        run = wandb.init(
+            dir=str(run_path),  # W&B makes RUN/wandb/ inside it
+            id=run_id,
+            resume="allow",
+            name=run_path.resolve().name,
+            project=os.environ.get("WANDB_PROJECT") or "sprl",
+            config=config,
+            # sprl's own lines already go to the terminal / log.txt; W&B capturing the console
+            # would replace file descriptors 1 and 2, which `--json` and the launcher redirect.
+            settings=wandb.Settings(console="off"),
+        )
+    except Exception as exc:  # not logged in, no network, a bad WANDB_* setting
+        raise ConfigError(
+            f"W&B could not start a run for {run_path} ({type(exc).__name__}: {exc}). Log in "
+            "with `wandb login` or set WANDB_API_KEY, or log offline with WANDB_MODE=offline "
+            "(then `wandb sync`). Nothing was trained: once W&B works, run the same command "
+            "with --overwrite."
+        ) from None
 
     class _WandbOutputFormat(KVWriter):
         def write(self, key_values: dict, key_excluded: dict, step: int = 0) -> None:

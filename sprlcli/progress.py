@@ -38,7 +38,8 @@ def budget_line(cfg: Any, done: int = 0) -> str:
     total = t.iterations * t.steps_per_iteration
     when = f"every {t.eval_every} iterations and at the end" if t.eval_every else "at the end"
     text = (
-        f"{t.iterations} iterations x {t.steps_per_iteration:,} env steps = {total:,} env steps"
+        f"{t.iterations} iteration{'s' if t.iterations != 1 else ''} x "
+        f"{t.steps_per_iteration:,} env steps = {total:,} env steps"
         f" ({cfg.env.name} {cfg.env.target}, {cfg.agent.name}, {cfg.curriculum.name}, "
         f"{t.n_envs} envs, seed {t.seed}, device {t.device}; evaluation {when} on "
         f"{t.eval_episodes} episodes; curriculum updates from iteration {t.n_offset + 1})"

@@ -232,6 +232,10 @@ def test_plugins_show_parameters_targets_and_paper_defaults(capfd):
 def test_json_stdout_stays_json_while_libraries_print(tmp_path):
     """KeOps is imported mid-run (POT imports it at WB-SPRL's first update); a Python print and
     a C-level write to descriptor 1 happen in every iteration."""
+    import importlib.util
+
+    if importlib.util.find_spec("pykeops") is None:
+        pytest.skip("needs pykeops (the keops extra)")
     run = tmp_path / "run"
     args = [
         "train", *TINY[:2], "--steps-per-iteration", "600", "--n-envs", "4",
@@ -297,7 +301,7 @@ def test_reproduce_log_lines_and_report_writes_only_when_changed(sprl, capfd, tm
     assert res.returncode == 0, res.stderr[-3000:]
     run = exp / "runs" / "mu1" / "default" / "seed0"
     log = (run / "log.txt").read_text()
-    assert "1 iterations x 512 env steps" in log and re.search(r"\] it 1/1 \| env steps", log)
+    assert "1 iteration x 512 env steps" in log and re.search(r"\] it 1/1 \| env steps", log)
     assert list((run / "tensorboard").glob("events.*"))  # train.loggers from the spec
 
     report_json = exp / "report.json"
