@@ -354,3 +354,26 @@ def test_logger_names_are_normalised():
         "sprl/iteration": 3.0,
         "sprl/cur_moved": 1.0,
     }
+
+
+def test_vecenv_reports_monitor_style_episodes():
+    """SB3's ep_info_buffer (rollout/ep_rew_mean, ep_len_mean) reads info["episode"]."""
+    import numpy as np
+    from test_throughput_equivalence import _CountdownBatch, _cycling_source
+
+    from sprlcli.vecenv import CurriculumVecEnv
+
+    horizon = 4
+    vec = CurriculumVecEnv(_CountdownBatch(3), _cycling_source([2, 3, 6, 1, 5]), 0.9, horizon)
+    vec.reset()
+    seen = 0
+    for _ in range(8):
+        vec.step_async(np.zeros((3, 1), dtype=np.float32))
+        _, _, done, infos = vec.step_wait()
+        for i in np.flatnonzero(done):
+            steps = int(min(infos[i]["terminal_observation"][1], horizon))
+            episode = infos[i]["episode"]
+            assert episode["l"] == steps and episode["r"] == sum(range(1, steps + 1))
+            assert episode["t"] >= 0
+            seen += 1
+    assert seen == len(vec.pop_finished()) > 3
