@@ -11,6 +11,7 @@ Layout::
       checkpoints/iter_XXXXX/    agent weights + loop state (curriculum, RNG, metrics rows)
       checkpoints/LATEST         name of the newest complete checkpoint
       final/model.zip            the final agent
+      tensorboard/, wandb/       with train.loggers (sprlcli.loggers): mirrors of metrics.csv
       COMPLETE                   written last; a run with it is done
 
 A checkpoint directory is built under a temporary name and renamed into place, and LATEST is
@@ -39,6 +40,7 @@ import numpy as np
 
 from sprlcli.config import RunConfig, to_yaml
 from sprlcli.errors import ConfigError
+from sprlcli.particles_io import umask_mode
 
 VERSIONED_PACKAGES = (
     "sprl",
@@ -64,6 +66,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, umask_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -232,6 +235,7 @@ class RunDir:
         name = f"iter_{iteration:05d}"
         tmp = Path(tempfile.mkdtemp(dir=self.checkpoints, prefix=f".{name}."))
         try:
+            os.chmod(tmp, umask_mode(0o777))
             save_agent(str(tmp / "agent.zip"))
             with (tmp / "state.pkl").open("wb") as fh:
                 pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
