@@ -323,6 +323,15 @@ class Agent(abc.ABC):
     def load(self, path: str) -> None:
         """Restore what :meth:`save` wrote into this agent."""
 
+    def set_logger(self, logger: Any) -> None:
+        """Send the agent's own diagnostics (losses, ...) to ``logger``; optional.
+
+        ``logger`` is a stable-baselines3 ``Logger`` (``record(key, value)``) that the loop
+        dumps once per iteration at the run's env steps (``train.loggers``); it must survive
+        :meth:`load`. The default ignores it.
+        """
+        return None
+
 
 @dataclass
 class CurriculumContext:
@@ -374,6 +383,8 @@ class Curriculum(abc.ABC):
     needs_transitions: ClassVar[bool] = False
     # Distribution family asked of the env plugin for the initial p_0 ('gaussian' | 'particles').
     family: ClassVar[str] = "particles"
+    # The name tables and figures show (e.g. "WB-SPRL"); empty: the entry-point name.
+    display_name: ClassVar[str] = ""
 
     def __init__(self, params: PluginParams, ctx: CurriculumContext) -> None:
         self.params = params

@@ -6,8 +6,9 @@ resolved config), so a run is the same wherever it executes:
 * a complete run directory (``COMPLETE``) is skipped;
 * one with a checkpoint is resumed (``train(resume=True)``);
 * one without a checkpoint (killed before its first iteration) is started again;
-* the run's stdout / stderr go to ``RUN/log.txt``; an exception is written there with its
-  traceback and returned as a ``failed`` result, so one failure never stops the others;
+* the run's stdout / stderr go to ``RUN/log.txt``: its budget, one line per finished
+  iteration (:class:`sprlcli.progress.LineLog`) and, on failure, the traceback; a failure is
+  returned as a ``failed`` result, so one failure never stops the others;
 * the worker holds the run directory's lock while it writes it, and records a resume in
   ``meta.json`` as ``sprl train --resume`` does.
 
@@ -143,6 +144,7 @@ def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dic
     _single_threaded()
     from sprlcli import config as cfgmod
     from sprlcli.errors import Interrupted
+    from sprlcli.progress import LineLog, budget_line
     from sprlcli.resume import record_resume
     from sprlcli.runs import RunDir
     from sprlcli.training import Session, train
@@ -181,7 +183,9 @@ def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dic
                     session.restore(run)
                     run.remove_temporaries()
                     record_resume(run, argv, session.iteration)
-                train(cfg, run, session=session, stop=stop)
+                print(budget_line(cfg, session.iteration), flush=True)
+                # One line per finished iteration, so `tail -f log.txt` follows a slow run.
+                train(cfg, run, session=session, on_event=LineLog().event, stop=stop)
             except Interrupted as exc:
                 print(f"[{time.strftime('%Y-%m-%dT%H:%M:%S')}] {exc.message}", flush=True)
                 status = "interrupted"

@@ -50,6 +50,13 @@ def _seed_list(v: Any) -> Any:
     return v
 
 
+def _logger_list(v: Any) -> list[str] | None:
+    """``csv`` first, known names only (``None``: a profile that keeps the spec's)."""
+    from sprlcli.loggers import normalize
+
+    return None if v is None else normalize(v)
+
+
 class EnvSpec(_Strict):
     name: str = Field(description="env plugin")
     params: dict[str, Any] = Field(default_factory=dict, description="env parameters")
@@ -92,6 +99,11 @@ class TrainSpec(_Strict):
     checkpoint_every: Int = Field(1, ge=1)
     threads: Int = Field(1, ge=1)
     device: str = "cpu"
+    loggers: list[str] = Field(
+        default_factory=lambda: ["csv"], description="csv (always), tensorboard, wandb"
+    )
+
+    _loggers = field_validator("loggers", mode="before")(_logger_list)
 
 
 class ProfileSpec(_Strict):
@@ -105,6 +117,7 @@ class ProfileSpec(_Strict):
     eval_every: Int | None = Field(None, ge=0)
     eval_episodes: Int | None = Field(None, ge=1)
     checkpoint_every: Int | None = Field(None, ge=1)
+    loggers: list[str] | None = Field(None, description="replaces train.loggers")
     seeds: list[Int] | None = None
     curricula: list[str] | None = Field(None, description="subset of the spec's curricula")
     targets: list[str] | None = Field(None, description="subset of the spec's targets")
@@ -117,6 +130,7 @@ class ProfileSpec(_Strict):
     )
 
     _seeds = field_validator("seeds", mode="before")(_seed_list)
+    _loggers = field_validator("loggers", mode="before")(_logger_list)
 
 
 # The metric names sprlcli.evaluation reports (EvalResult.metrics) and the training rows carry.
@@ -236,6 +250,16 @@ class ClaimSpec(_Strict):
         return self
 
 
+class PlotsSpec(_Strict):
+    """What the report draws beyond the learning curves."""
+
+    contexts: list[str] | None = Field(
+        None,
+        description="curricula whose context distributions are drawn over iterations "
+        "(None: every curriculum of the experiment)",
+    )
+
+
 class Spec(_Strict):
     name: str
     description: str = ""
@@ -250,6 +274,7 @@ class Spec(_Strict):
     profiles: dict[str, ProfileSpec]
     claims: list[ClaimSpec] = Field(default_factory=list)
     validated_with: dict[str, str] = Field(default_factory=dict)
+    plots: PlotsSpec = Field(default_factory=PlotsSpec)
     notes: str = ""
 
     _seeds = field_validator("seeds", mode="before")(_seed_list)
@@ -360,6 +385,9 @@ def check_spec(spec: Spec, file: str) -> None:
                 raise _fail(
                     file, f"profiles.{pname}.targets[{i}]", f"unknown target '{t}'", targets
                 )
+    for i, c in enumerate(spec.plots.contexts or []):
+        if c not in spec.curricula:
+            raise _fail(file, f"plots.contexts[{i}]", f"unknown curriculum '{c}'", curricula)
     ids = [c.id for c in spec.claims]
     for i, claim in enumerate(spec.claims):
         if ids.count(claim.id) > 1:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 import signal
@@ -848,6 +849,21 @@ def test_report_of_a_read_only_experiment_prints_and_writes_nothing(
     assert _tree(tmp_path) == before
 
 
+def test_report_no_write_with_the_digest_write_and_aggregate(tmp_path, capsys, monkeypatch):
+    """--no-write leaves no digest behind (the next report writes); --write contradicts it."""
+    metrics = b"iteration,env_steps,eval_discounted_return\n1,512,0.25\n2,1024,0.5\n"
+    exp = _experiment(tmp_path, metrics)
+    rc, out = _main(capsys, monkeypatch, "report", str(exp), "--no-write", "--aggregate", "iqm")
+    assert rc == 0 and "no run changed" not in out and not (exp / "report.json").exists(), out
+    rc, out = _main(capsys, monkeypatch, "report", str(exp), "--no-write", "--write")
+    assert rc == 2 and "--no-write" in out, out
+    assert _main(capsys, monkeypatch, "report", str(exp), "--no-plots")[0] == 0
+    assert "inputs_digest" in json.loads((exp / "report.json").read_text())
+    _read_only(monkeypatch, exp)
+    rc, out = _main(capsys, monkeypatch, "report", str(exp), "--write", "--no-plots")
+    assert rc == 3 and "read-only" in out and "Traceback" not in out, out
+
+
 def _sprl_interrupted_at(tmp_path: Path, setup: str, *argv: str) -> subprocess.CompletedProcess:
     """Run ``sprl ARGV`` in a fresh interpreter whose ``setup`` sends it SIGINT at one point.
 
@@ -905,11 +921,11 @@ def test_sigint_while_training_keeps_the_last_checkpoint_and_exits_130(tmp_path)
     setup = """
 from sprlcli import training
 real = training.Session.run_iteration
-def run_iteration(self, callback=None):
+def run_iteration(self, *args, **kwargs):
     if self.iteration == 1:  # iteration 1 is checkpointed; Ctrl-C in the middle of the next
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(5)
-    return real(self, callback)
+    return real(self, *args, **kwargs)
 training.Session.run_iteration = run_iteration
 """
     res = _sprl_interrupted_at(tmp_path, setup, *TINY, "--iterations", "3", "--out", "run")
