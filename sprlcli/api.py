@@ -231,6 +231,15 @@ class EnvPlugin(abc.ABC):
     def make_batch(self, n_envs: int, seed: int) -> BatchEnv:
         """Build ``n_envs`` environments stepped together."""
 
+    def make_env(self, render_mode: str | None = None) -> gym.Env:
+        """One gymnasium env of this family, truncated at :attr:`horizon` (optional hook).
+
+        It takes its context through ``reset(options={"context": c})``, observes what the
+        batch envs observe and reports ``info["is_success"]``; ``render_mode="rgb_array"``
+        makes ``render()`` return frames. ``sprl enjoy`` and ``sprl.make_env`` use it.
+        """
+        raise NotImplementedError(f"{type(self).__name__} does not provide a single gymnasium env")
+
     def evaluation(self) -> EvalProtocol:
         return EvalProtocol()
 
@@ -371,6 +380,9 @@ class Curriculum(abc.ABC):
     family: ClassVar[str] = "particles"
     # The name tables and figures show (e.g. "WB-SPRL"); empty: the entry-point name.
     display_name: ClassVar[str] = ""
+    # CurriculumContext fields it cannot work without (e.g. "value_fn"); the training loop
+    # always provides them, sprl.make_curriculum refuses to build without them.
+    requires: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, params: PluginParams, ctx: CurriculumContext) -> None:
         self.params = params

@@ -82,6 +82,7 @@ class PLR(Curriculum):
 
     api_version = API_VERSION
     needs_transitions = True
+    requires = ("value_fn",)  # GAE scores from the agent's critic
 
     class Params(PluginParams):
         rho: float = Field(0.3, ge=0.0, le=1.0, description="rho: staleness share of P_replay")

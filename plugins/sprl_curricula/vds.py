@@ -123,6 +123,7 @@ class VDS(Curriculum):
 
     api_version = API_VERSION
     needs_transitions = True
+    requires = ("policy_fn", "initial_obs_fn")  # Q(s0, pi(s0), c) of candidate contexts
 
     class Params(PluginParams):
         lr: float = Field(5e-4, gt=0.0, description="lr: Adam learning rate of the Q ensemble")

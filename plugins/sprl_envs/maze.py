@@ -200,14 +200,26 @@ class MazeEnv(gym.Env):
 
     The goal comes from ``reset(options={"context": c})``; without one it is drawn from
     ``target`` (uniform over the context box by default) with the env's ``np_random``, which
-    also draws the start position.
+    also draws the start position. With ``render_mode="rgb_array"``, :meth:`render` returns a
+    top-down frame drawn from the model's wall geoms (:mod:`sprl_envs.frames`).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    # One env step is frame_skip (10) simulator steps of 0.01 s.
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(
-        self, model: mujoco.MjModel | None = None, target: Distribution | None = None
+        self,
+        model: mujoco.MjModel | None = None,
+        target: Distribution | None = None,
+        render_mode: str | None = None,
     ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode {render_mode!r}: allowed: {self.metadata['render_modes']}"
+            )
+        self.render_mode = render_mode
+        self._painter = None
+        self._new_episode = True
         self.model = load_model() if model is None else model
         self.data = mujoco.MjData(self.model)
         self.frame_skip = frame_skip(self.model)
@@ -216,6 +228,7 @@ class MazeEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = observation_space(self.model)
         self.goal = np.zeros(2)
+        self._t = 0
 
     def _obs(self) -> np.ndarray:
         return make_obs(self.data.qpos, self.data.qvel, self.goal, self.observation_space)
@@ -229,18 +242,48 @@ class MazeEnv(gym.Env):
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = self.np_random.uniform(START_LOW, START_HIGH)
         mujoco.mj_forward(self.model, self.data)
+        self._t = 0
+        self._new_episode = True
         return self._obs(), {}
+
+    def render(self) -> np.ndarray | None:
+        """The current frame, (480, 480, 3) uint8, when ``render_mode="rgb_array"``."""
+        if self.render_mode is None:
+            return None
+        if self._painter is None:
+            from sprl_envs.frames import MazePainter
+
+            lo, hi = wall_boxes(self.model)
+            self._painter = MazePainter(
+                lo,
+                hi,
+                (START_LOW, START_HIGH),
+                (CONTEXT_LOW, CONTEXT_HIGH),
+                ball_radius(self.model),
+                GOAL_RADIUS,
+            )
+        if self._new_episode:
+            self._painter.new_episode(self.goal)
+            self._new_episode = False
+        x, y = self.data.qpos
+        return self._painter.frame(float(x), float(y), self._t)
 
     def step(self, action: np.ndarray):
         self.data.ctrl[:] = action_to_ctrl(action, self.v_max)
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+        self._t += 1
         success = bool(goal_reached(self.data.qpos, self.goal))
         return self._obs(), float(success), success, False, {"is_success": success}
 
 
-def make_env(model: mujoco.MjModel | None = None, target: Distribution | None = None) -> gym.Env:
+def make_env(
+    model: mujoco.MjModel | None = None,
+    target: Distribution | None = None,
+    render_mode: str | None = None,
+) -> gym.Env:
     """A :class:`MazeEnv` truncated at the horizon of 200 steps."""
-    return gym.wrappers.TimeLimit(MazeEnv(model, target), max_episode_steps=HORIZON)
+    env = MazeEnv(model, target, render_mode=render_mode)
+    return gym.wrappers.TimeLimit(env, max_episode_steps=HORIZON)
 
 
 # --------------------------------------------------------------------------- batched
@@ -364,9 +407,9 @@ class MazePlugin(EnvPlugin):
             f"unknown initial distribution family '{family}'; allowed: gaussian, particles"
         )
 
-    def make_env(self) -> gym.Env:
+    def make_env(self, render_mode: str | None = None) -> gym.Env:
         """One time-limited gymnasium env (sharing the plugin's MjModel)."""
-        return make_env(self.model)
+        return make_env(self.model, render_mode=render_mode)
 
     def make_batch(self, n_envs: int, seed: int) -> BatchEnv:
         if getattr(self.params, "batched", True):

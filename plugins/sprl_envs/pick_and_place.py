@@ -285,13 +285,23 @@ class PickAndPlaceEnv(gym.Env):
     exactly; ``options["goal"]`` may fix the goal (tests), otherwise it is drawn from its
     range. Without a context one is drawn uniformly from the recorded ones. Observation:
     [observation (25), desired_goal (3), c]; reward: the original sparse -1 / 0;
-    ``info["is_success"]`` the original success; terminated on success.
+    ``info["is_success"]`` the original success; terminated on success. With
+    ``render_mode="rgb_array"``, :meth:`render` returns the Fetch env's own MuJoCo camera image
+    (offscreen: ``MUJOCO_GL=egl`` on a machine without a display, see ``sprl_envs._headless``).
     """
 
-    metadata = {"render_modes": []}
+    # The Fetch env's control step: 20 substeps of 2 ms.
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
-    def __init__(self, demo_seed: int = 0, horizon: int = HORIZON) -> None:
-        self.fetch = PaperFetchPickAndPlaceEnv()
+    def __init__(
+        self, demo_seed: int = 0, horizon: int = HORIZON, render_mode: str | None = None
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode {render_mode!r}: allowed: {self.metadata['render_modes']}"
+            )
+        self.render_mode = render_mode
+        self.fetch = PaperFetchPickAndPlaceEnv(render_mode=render_mode)
         self.demo = demonstration(demo_seed)
         self.horizon = horizon
         self.contexts = self.demo.contexts
@@ -363,6 +373,12 @@ class PickAndPlaceEnv(gym.Env):
             truncated,
             {"is_success": success},
         )
+
+    def render(self) -> np.ndarray | None:
+        """The Fetch camera's frame, (480, 480, 3) uint8, when ``render_mode="rgb_array"``."""
+        if self.render_mode is None:
+            return None
+        return self.fetch.render()
 
     def close(self) -> None:
         self.fetch.close()
@@ -437,6 +453,10 @@ class PickAndPlacePlugin(EnvPlugin):
     def make_batch(self, n_envs: int, seed: int) -> GymBatchEnv:
         envs = [PickAndPlaceEnv(demo_seed=self.params.demo_seed) for _ in range(n_envs)]
         return GymBatchEnv(envs, seed)
+
+    def make_env(self, render_mode: str | None = None) -> gym.Env:
+        """One :class:`PickAndPlaceEnv` (it truncates at the horizon itself)."""
+        return PickAndPlaceEnv(demo_seed=self.params.demo_seed, render_mode=render_mode)
 
     def evaluation(self) -> EvalProtocol:
         return EvalProtocol(

@@ -93,17 +93,27 @@ class PointMassEnv(gym.Env):
     """One point mass; its context arrives through ``reset(options={"context": c})``.
 
     Without a context the env draws one uniformly from the context box (so gymnasium's env
-    checker can run it). Episodes are truncated after ``HORIZON`` steps.
+    checker can run it). Episodes are truncated after ``HORIZON`` steps. With
+    ``render_mode="rgb_array"``, :meth:`render` returns a top-down frame (wall, gate, goal,
+    the point and its trail; :mod:`sprl_envs.frames`).
     """
 
-    metadata = {"render_modes": []}
+    # One env step is N_SUBSTEPS * DT = 0.1 s of simulated time.
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self) -> None:
+    def __init__(self, render_mode: str | None = None) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode {render_mode!r}: allowed: {self.metadata['render_modes']}"
+            )
+        self.render_mode = render_mode
         self.observation_space = OBSERVATION_SPACE
         self.action_space = ACTION_SPACE
         self._state = START.copy()
         self._context = np.array([0.0, 8.0])
         self._t = 0
+        self._painter = None
+        self._new_episode = True
 
     def _obs(self) -> np.ndarray:
         return np.concatenate([self._state, self._context]).astype(np.float32)
@@ -118,7 +128,21 @@ class PointMassEnv(gym.Env):
         self._context = np.asarray(ctx, dtype=np.float64).reshape(2)
         self._state = START.copy()
         self._t = 0
+        self._new_episode = True
         return self._obs(), {}
+
+    def render(self) -> np.ndarray | None:
+        """The current frame, (480, 480, 3) uint8, when ``render_mode="rgb_array"``."""
+        if self.render_mode is None:
+            return None
+        if self._painter is None:
+            from sprl_envs.frames import PointMassPainter
+
+            self._painter = PointMassPainter(GOAL, SUCCESS_RADIUS)
+        if self._new_episode:
+            self._painter.new_episode(self._context)
+            self._new_episode = False
+        return self._painter.frame(float(self._state[0]), float(self._state[2]), self._t)
 
     def step(self, action: np.ndarray):
         noise = self.np_random.standard_normal((N_SUBSTEPS, 1, 2))
@@ -234,6 +258,10 @@ class PointMassPlugin(EnvPlugin):
 
     def make_batch(self, n_envs: int, seed: int) -> BatchEnv:
         return PointMassBatch(n_envs, seed)
+
+    def make_env(self, render_mode: str | None = None) -> gym.Env:
+        """One :class:`PointMassEnv` (it truncates at the horizon itself)."""
+        return PointMassEnv(render_mode=render_mode)
 
     def initial_observations(self, contexts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         start = np.tile(START, (len(contexts), 1))

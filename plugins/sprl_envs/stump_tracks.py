@@ -163,19 +163,26 @@ class StumpTracksEnv(BipedalWalker):
     drawn uniformly from ``[context_low, context_high]``. The terrain (stump heights) and
     the walker's initial push come from ``self.np_random``, so the same seed and context
     give the same track. ``info["is_success"]`` is ``True`` only on the last step of an
-    episode (terminated or truncated) whose return exceeds 230, else ``False``.
+    episode (terminated or truncated) whose return exceeds 230, else ``False``. With
+    ``render_mode="rgb_array"``, :meth:`render` is BipedalWalker's own Box2D drawing (pygame,
+    the ``video`` extra), scrolling with the walker.
     """
 
-    metadata = {"render_modes": [], "render_fps": 50}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(
         self,
         context_low: tuple[float, float] = VARIANT_BOXES["default"][0],
         context_high: tuple[float, float] = VARIANT_BOXES["default"][1],
         max_episode_steps: int = HORIZON,
+        render_mode: str | None = None,
     ) -> None:
-        super().__init__(render_mode=None, hardcore=False)
-        EzPickle.__init__(self, context_low, context_high, max_episode_steps)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode {render_mode!r}: allowed: {self.metadata['render_modes']}"
+            )
+        super().__init__(render_mode=render_mode, hardcore=False)
+        EzPickle.__init__(self, context_low, context_high, max_episode_steps, render_mode)
         self.context_low = np.asarray(context_low, dtype=float)
         self.context_high = np.asarray(context_high, dtype=float)
         self.max_episode_steps = int(max_episode_steps)
@@ -209,6 +216,15 @@ class StumpTracksEnv(BipedalWalker):
         truncated = (not terminated) and self._elapsed >= self.max_episode_steps
         info["is_success"] = bool((terminated or truncated) and self._return > MASTERY_THRESHOLD)
         return obs, reward, bool(terminated), bool(truncated), info
+
+    def render(self) -> np.ndarray | None:
+        """The current frame, (400, 600, 3) uint8, when ``render_mode="rgb_array"``."""
+        if self.render_mode is not None and importlib.util.find_spec("pygame") is None:
+            raise gym.error.DependencyNotInstalled(
+                "stump tracks render with pygame, which is not installed: "
+                "pip install 'sprl[video]' (or pip install pygame)"
+            )
+        return super().render()
 
     # BipedalWalker.reset calls these two hooks; the walker body is inherited unchanged.
     def _generate_terrain(self, hardcore: bool) -> None:
@@ -351,9 +367,10 @@ class StumpTracksPlugin(EnvPlugin):
             return Gaussian((low + high) / 2.0, np.diag(std**2), low=low, high=high)
         raise ValueError(f"unknown initial distribution family {family!r}")
 
-    def make_env(self) -> StumpTracksEnv:
+    def make_env(self, render_mode: str | None = None) -> StumpTracksEnv:
         """One env whose default contexts are drawn from this plugin's task space."""
-        return StumpTracksEnv(tuple(self._space.low), tuple(self._space.high), HORIZON)
+        low, high = tuple(self._space.low), tuple(self._space.high)
+        return StumpTracksEnv(low, high, HORIZON, render_mode=render_mode)
 
     def make_batch(self, n_envs: int, seed: int) -> GymBatchEnv:
         return GymBatchEnv([self.make_env() for _ in range(n_envs)], seed)
