@@ -208,8 +208,7 @@ def train(
     """
     from sprlcli import config as cfgmod
     from sprlcli.progress import budget_line, make_display
-    from sprlcli.runs import RunDir
-    from sprlcli.training import Session
+    from sprlcli.start import start_run
     from sprlcli.training import train as run_training
 
     flags = {
@@ -255,10 +254,7 @@ def train(
         if print_config:
             emit(cfgmod.to_yaml(cfg))
             return
-        path = out_dir or _default_run_dir(cfg)
-        RunDir.check_free(path, overwrite)
-        session = Session.build(cfg)
-        run = RunDir.create(path, cfg, sys.argv, overwrite=overwrite)
+        run, session = start_run(cfg, out_dir, overwrite, sys.argv)
     err.print(
         Text(f"run directory {run.path}: {budget_line(cfg, session.iteration)}"),
         soft_wrap=True,
@@ -318,12 +314,6 @@ def jsonable(obj: Any) -> Any:
     if isinstance(obj, np.integer):
         return int(obj)
     return obj
-
-
-def _default_run_dir(cfg) -> Path:
-    return (
-        Path("runs") / f"{cfg.env.name}-{cfg.env.target}-{cfg.curriculum.name}-seed{cfg.train.seed}"
-    )
 
 
 def _print_row_table(row: dict[str, Any], title: str) -> None:
