@@ -619,7 +619,10 @@ def render(
 
 
 def _register_optional_commands() -> None:
-    """Commands whose modules land separately (barycenter, reproduce, report)."""
+    """Commands whose modules land separately (barycenter, reproduce, report, enjoy)."""
+    from sprlcli.enjoy_cmd import enjoy
+
+    app.command("enjoy")(json_guard(enjoy))
     try:
         from sprlcli.barycenter_cmd import barycenter
     except ImportError:

@@ -1,0 +1,91 @@
+"""Writing frames to a GIF or MP4 file with imageio (the ``video`` extra).
+
+GIFs go through imageio's Pillow plugin, MP4s (H.264) through imageio-ffmpeg, which ships its
+own ffmpeg binary. The file is written under a temporary name in the target folder and renamed
+into place when the last frame is in, so an interrupted recording never leaves half a video
+under the name asked for.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+
+from sprlcli.errors import ConfigError
+from sprlcli.particles_io import umask_mode
+
+VIDEO_SUFFIXES = (".gif", ".mp4")
+_INSTALL = "pip install 'sprl[video]' (imageio and imageio-ffmpeg)"
+
+
+def check_video_path(path: Path) -> None:
+    """A ConfigError unless ``path`` is a .gif / .mp4 in an existing folder and its writer is
+    installed."""
+    suffix = path.suffix.lower()
+    if suffix not in VIDEO_SUFFIXES:
+        raise ConfigError(
+            f"--video {path}: the file name must end in {' or '.join(VIDEO_SUFFIXES)}."
+        )
+    if not path.parent.is_dir():
+        raise ConfigError(f"--video {path}: the folder {path.parent} does not exist.")
+    modules = ["imageio"] + (["imageio_ffmpeg"] if suffix == ".mp4" else [])
+    for module in modules:
+        try:
+            __import__(module)
+        except ImportError:
+            raise ConfigError(
+                f"--video {path}: writing {suffix} files needs {module}: {_INSTALL}."
+            ) from None
+
+
+class VideoWriter:
+    """``with VideoWriter(path, fps) as video: video.append(frame)`` for (H, W, 3) uint8 frames."""
+
+    def __init__(self, path: Path, fps: float) -> None:
+        check_video_path(path)
+        self.path = Path(path)
+        self.fps = float(fps)
+        self.frames = 0
+        fd, tmp = tempfile.mkstemp(
+            dir=self.path.parent, prefix=f".{self.path.stem}.", suffix=self.path.suffix
+        )
+        os.close(fd)
+        self._tmp = Path(tmp)
+        self._writer = None
+
+    def _open(self):
+        import imageio
+
+        if self.path.suffix.lower() == ".gif":
+            # Pillow's GIF duration is per frame, in milliseconds; loop=0 repeats forever.
+            return imageio.get_writer(self._tmp, mode="I", duration=1000.0 / self.fps, loop=0)
+        # libx264's yuv420p needs even sides; macro_block_size=2 pads nothing for even frames.
+        return imageio.get_writer(self._tmp, fps=self.fps, macro_block_size=2)
+
+    def append(self, frame: np.ndarray) -> None:
+        if self._writer is None:
+            self._writer = self._open()
+        self._writer.append_data(np.asarray(frame, dtype=np.uint8))
+        self.frames += 1
+
+    def __enter__(self) -> VideoWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        try:
+            if self._writer is not None:
+                self._writer.close()
+            if exc_type is None and self.frames:
+                os.chmod(self._tmp, umask_mode())  # mkstemp made it private (0600)
+                os.replace(self._tmp, self.path)
+        finally:
+            self._tmp.unlink(missing_ok=True)
