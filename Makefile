@@ -9,7 +9,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip setuptools wheel
 	# The CPU build of torch first: a plain `torch` would fetch a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[test,ray,keops,tensorboard,wandb]"
+	$(PY) -m pip install --quiet -e ".[test,ray,keops,tensorboard,wandb,video]"
 	touch $@
 
 venv: $(VENV)/.installed

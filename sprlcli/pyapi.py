@@ -1,0 +1,309 @@
+"""The Python API behind ``import sprl``: train, load runs, build envs and curricula.
+
+Everything here goes through the same code as the command line (plugins from the registry,
+configs validated and resolved by :mod:`sprlcli.config`, runs started by
+:mod:`sprlcli.start`), so a run trained from Python is a run directory like any other, and an
+error is the same :class:`~sprlcli.errors.SprlError` with the same one-paragraph message.
+"""
+
+from __future__ import annotations
+
+import csv
+import difflib
+import json
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sprlcli import config as cfgmod
+from sprlcli import registry
+from sprlcli.api import CurriculumContext, EnvPlugin
+from sprlcli.config import RunConfig, TrainSection
+from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform
+from sprlcli.errors import ConfigError, PluginError
+
+# --------------------------------------------------------------------------- runs
+
+
+@dataclass(frozen=True)
+class Run:
+    """A run directory as data: where it is, its resolved config, its metrics rows.
+
+    ``rows`` are the rows of ``metrics.csv`` (one per finished iteration) with numbers as
+    int / float and a metric not measured at that iteration (e.g. no evaluation) as None.
+    """
+
+    path: Path
+    config: RunConfig
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    complete: bool = False
+
+    @property
+    def final(self) -> dict[str, Any]:
+        """The last row (empty before the first iteration finished)."""
+        return self.rows[-1] if self.rows else {}
+
+    def updates(self) -> list[dict[str, Any]]:
+        """What decided each curriculum update (``updates.jsonl``)."""
+        path = self.path / "updates.jsonl"
+        if not path.exists():
+            return []
+        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _number(text: str) -> Any:
+    """A metrics.csv cell: '' -> None, '12' -> 12, '0.5' / 'nan' -> float, 'True' -> True,
+    else the text."""
+    if text in ("", None):
+        return None
+    if text in ("True", "False"):
+        return text == "True"
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def load_run(path: str | Path) -> Run:
+    """The run in ``path`` (a folder written by ``sprl train``, ``sprl.train`` or a
+    reproduction); a ConfigError if it is not one."""
+    from sprlcli.runs import RunDir
+
+    run = RunDir.open(Path(path))
+    cfg = cfgmod.validate(cfgmod.load_yaml(run.config_path), str(run.config_path))
+    metrics = run.path / "metrics.csv"
+    rows: list[dict[str, Any]] = []
+    if metrics.exists():
+        with metrics.open() as fh:
+            rows = [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+    return Run(path=run.path, config=cfg, rows=rows, complete=run.is_complete)
+
+
+# --------------------------------------------------------------------------- training
+
+# Keywords of train() beyond its named arguments: the train section's fields, and the
+# parameter mappings of the three plugins (each key becomes a --set PLUGIN.KEY=VALUE).
+_TRAIN_FIELDS = tuple(f for f in TrainSection.model_fields if f not in ("seed", "iterations"))
+_PARAM_MAPPINGS = {"env_params": "env", "agent_params": "agent", "curriculum_params": "curriculum"}
+
+
+def _overrides_to_flags(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    flags: dict[str, Any] = {}
+    allowed = [*_TRAIN_FIELDS, *_PARAM_MAPPINGS]
+    for key, value in overrides.items():
+        if key in _TRAIN_FIELDS:
+            flags[f"train.{key}"] = value
+        elif key in _PARAM_MAPPINGS:
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"sprl.train({key}=...) expects a mapping, got {value!r}.")
+            for name, v in value.items():
+                flags[f"{_PARAM_MAPPINGS[key]}.{name}"] = v
+        else:
+            close = difflib.get_close_matches(key, allowed, n=1)
+            hint = f" Did you mean '{close[0]}'?" if close else ""
+            raise ConfigError(
+                f"sprl.train() got an unknown keyword '{key}'.{hint} Allowed besides the named "
+                f"arguments: {', '.join(allowed)}."
+            )
+    return flags
+
+
+def train(
+    env: str | None = None,
+    curriculum: str | None = None,
+    target: str | None = None,
+    seed: int | None = None,
+    iterations: int | None = None,
+    out: str | Path | None = None,
+    *,
+    agent: str | None = None,
+    config: str | Path | Mapping[str, Any] | None = None,
+    set: Sequence[str] = (),  # noqa: A002 - the CLI's --set, by the same name
+    overwrite: bool = False,
+    on_event: Callable[[str, dict[str, Any]], None] | None = None,
+    **overrides: Any,
+) -> Run:
+    """Train like ``sprl train`` and return the finished :class:`Run`.
+
+    ``overrides`` are the train section's fields (``steps_per_iteration=512``, ``n_envs=4``,
+    ``eval_episodes=4``, ...) and the mappings ``env_params``, ``agent_params`` and
+    ``curriculum_params`` (``curriculum_params={"delta": 4}`` is ``--set curriculum.delta=4``).
+    ``config`` is a YAML file or a mapping in the run-config schema; the named arguments and
+    overrides win over it, and ``set`` items (``"agent.learning_rate=1e-4"``) over them, as on
+    the command line. What is not given is the CLI's default (point_mass, the default
+    curriculum, seed 0, 200 iterations, the env's paper hyperparameters). ``out`` defaults to
+    ``runs/ENV-TARGET-CURRICULUM-seedN``. ``on_event(kind, data)``
+    receives the loop's progress events. Ctrl-C stops the run with its last checkpoint kept
+    (``sprl train --resume OUT`` continues it).
+    """
+    from sprlcli.start import start_run
+    from sprlcli.training import train as run_training
+
+    if isinstance(config, (str, Path)):
+        file_data = cfgmod.load_yaml(Path(config))
+        where = str(config)
+    else:
+        file_data = dict(config or {})
+        where = "sprl.train()"
+    flags = {
+        "env.name": env,
+        "env.target": target,
+        "agent.name": agent,
+        "curriculum.name": curriculum,
+        "train.seed": seed,
+        "train.iterations": iterations,
+        **_overrides_to_flags(overrides),
+    }
+    raw = cfgmod.build_raw(file_data, flags, list(set))
+    cfg = cfgmod.resolve(cfgmod.validate(raw, where), where)
+    argv = ["sprl.train", *(f"{k}={v!r}" for k, v in flags.items() if v is not None)]
+    run, session = start_run(cfg, Path(out) if out is not None else None, overwrite, argv)
+    run_training(cfg, run, on_event=on_event, session=session)
+    return load_run(run.path)
+
+
+# --------------------------------------------------------------------------- envs
+
+
+def env_plugin(name: str, **params: Any) -> EnvPlugin:
+    """The env plugin ``name`` with its parameters validated (``variant="mostly_trivial"``)."""
+    cls = registry.load("envs", name)
+    where = f"sprl.make_env('{name}')"
+    valid = cfgmod.validate_params("envs", name, cls, params, where)
+    return cls(cls.Params.model_validate(valid))
+
+
+def make_env(name: str, render_mode: str | None = None, **params: Any):
+    """One gymnasium env of the env plugin ``name``, truncated at the paper's horizon.
+
+    It takes its context through ``reset(options={"context": c})`` (docs/envs.md lists each
+    env's context names and bounds); ``render_mode="rgb_array"`` makes ``render()`` return
+    frames; ``params`` are the plugin's parameters.
+    """
+    plugin = env_plugin(name, **params)
+    try:
+        return plugin.make_env(render_mode=render_mode)
+    except NotImplementedError as exc:
+        raise PluginError(
+            f"env '{name}' offers no single gymnasium env ({exc}); its plugin would need "
+            "EnvPlugin.make_env (docs/plugins.md)."
+        ) from None
+
+
+# --------------------------------------------------------------------------- curricula
+
+
+def _as_space(space: ContextSpace | Sequence[Any]) -> ContextSpace:
+    if isinstance(space, ContextSpace):
+        return space
+    try:
+        low, high = space
+        low = np.asarray(low, dtype=float).reshape(-1)
+        names = tuple(f"c{i}" for i in range(low.size))
+        return ContextSpace(low, np.asarray(high, dtype=float), names)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(
+            f"sprl.make_curriculum(space=...) expects a ContextSpace or a pair (low, high) of "
+            f"bounds; {space!r} is neither ({exc})."
+        ) from None
+
+
+def _default_initial(space: ContextSpace) -> Callable[[str], Distribution]:
+    """Without an env: uniform over the box for particle curricula, a Gaussian centred in the
+    box with a quarter of each range as std for G-SPRL (as stump tracks does)."""
+
+    def initial(family: str) -> Distribution:
+        if family == "gaussian":
+            std = (space.high - space.low) / 4.0
+            centre = (space.low + space.high) / 2.0
+            return Gaussian(centre, np.diag(std**2), space.low, space.high)
+        return Uniform(space.low, space.high)
+
+    return initial
+
+
+def make_curriculum(
+    name: str,
+    *,
+    env: str | EnvPlugin | None = None,
+    space: ContextSpace | Sequence[Any] | None = None,
+    target: Distribution | str | None = None,
+    initial: Distribution | Callable[[str], Distribution] | None = None,
+    seed: int = 0,
+    gamma: float | None = None,
+    value_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+    policy_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+    initial_obs_fn: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None,
+    steps_per_iteration: int = 0,
+    **params: Any,
+):
+    """The curriculum plugin ``name``, built with its :class:`CurriculumContext`.
+
+    With ``env`` (a plugin name or instance) the space, target (its default, or the named
+    one), initial distribution, gamma, ``initial_obs_fn`` and the paper's hyperparameters of
+    that env are the defaults. Without it, ``space`` is required (a ``ContextSpace`` or
+    ``(low, high)``), the target defaults to uniform over the box, the initial distribution to
+    uniform (a centred Gaussian for G-SPRL) and gamma to 0.99. ``params`` override the
+    curriculum's parameters. Curricula that need the agent's critic or policy (their
+    ``requires``, e.g. PLR's ``value_fn``) refuse to build without them.
+    """
+    plugin = env_plugin(env) if isinstance(env, str) else env
+    if plugin is None and space is None:
+        raise ConfigError(
+            f"sprl.make_curriculum('{name}') needs env=NAME or space=(low, high) to know the "
+            "contexts."
+        )
+    cls = registry.load("curricula", name)
+    ctx_space = _as_space(space) if space is not None else plugin.context_space
+    if isinstance(target, str) or (target is None and plugin is not None):
+        if plugin is None:
+            raise ConfigError(f"target='{target}' names an env target; pass env=NAME too.")
+        targets = plugin.targets()
+        tname = target or type(plugin).default_target
+        if tname not in targets:
+            raise ConfigError(
+                f"unknown target '{tname}' (sprl.make_curriculum target=). Allowed: "
+                f"{', '.join(targets)}."
+            )
+        target = targets[tname]
+    elif target is None:
+        target = Uniform(ctx_space.low, ctx_space.high)
+    if isinstance(initial, Distribution):
+        fixed = initial
+        initial_fn: Callable[[str], Distribution] = lambda family: fixed  # noqa: E731
+    elif initial is not None:
+        initial_fn = initial
+    else:
+        initial_fn = plugin.initial_distribution if plugin else _default_initial(ctx_space)
+    ctx = CurriculumContext(
+        space=ctx_space,
+        target=target,
+        initial=initial_fn,
+        rng=np.random.default_rng(seed),
+        gamma=gamma if gamma is not None else (plugin.gamma if plugin else 0.99),
+        value_fn=value_fn,
+        policy_fn=policy_fn,
+        initial_obs_fn=initial_obs_fn or (plugin.initial_observations if plugin else None),
+        steps_per_iteration=steps_per_iteration,
+        extras={"horizon": plugin.horizon} if plugin else {},
+    )
+    missing = [f for f in getattr(cls, "requires", ()) if getattr(ctx, f, None) is None]
+    if missing:
+        raise ConfigError(
+            f"curriculum '{name}' needs {', '.join(missing)} (the agent's critic / policy as "
+            f"functions of a batch of observations); pass "
+            f"{', '.join(f'{m}=...' for m in missing)} to sprl.make_curriculum."
+        )
+    defaults = plugin.curriculum_defaults(name) if plugin else {}
+    merged = cfgmod.deep_merge(defaults, params)
+    valid = cfgmod.validate_params(
+        "curricula", name, cls, merged, f"sprl.make_curriculum('{name}')"
+    )
+    return cls(cls.Params.model_validate(valid), ctx)

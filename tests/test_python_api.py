@@ -1,0 +1,84 @@
+"""`import sprl`: the doc's snippets run as written; the wrapper reports episodes exactly once."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sprl
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "python-api.md"
+SNIPPETS = re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.DOTALL)
+
+
+def test_import_sprl_is_cheap_and_lists_its_api():
+    code = "import sys, sprl; assert 'torch' not in sys.modules; print(sorted(sprl.__all__))"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    for name in ("train", "load_run", "make_curriculum", "make_env", "CurriculumWrapper"):
+        assert name in res.stdout
+
+
+@pytest.fixture(scope="module")
+def doc_folder(tmp_path_factory) -> Path:
+    """One empty folder for all snippets: later ones read what earlier ones wrote."""
+    return tmp_path_factory.mktemp("python-api-doc")
+
+
+@pytest.mark.parametrize("index", range(len(SNIPPETS)))
+def test_doc_snippet_runs(index, doc_folder, monkeypatch, capsys):
+    assert len(SNIPPETS) >= 5
+    monkeypatch.chdir(doc_folder)
+    code = compile(SNIPPETS[index], f"{DOC.name} snippet {index + 1}", "exec")
+    exec(code, {"__name__": "__main__"})
+    assert capsys.readouterr().out.strip()  # every snippet shows something
+
+
+def test_wrapper_draws_contexts_reports_each_episode_once_and_updates_every_n():
+    curriculum = sprl.make_curriculum("random", space=([-4.0, 0.5], [4.0, 8.0]), seed=3)
+    seen, updates = [], []
+    curriculum.observe = lambda batch: seen.append(batch)  # what the loop would deliver
+    curriculum.update = lambda batch: updates.append(len(batch)) or {"n": len(batch)}
+    env = sprl.CurriculumWrapper(sprl.make_env("point_mass"), curriculum, update_every=2)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs[-2:], env.context, rtol=1e-6)  # the drawn context is played
+    contexts, returns, ret = [env.context.copy()], [], 0.0
+    while env.episodes < 5:
+        obs, reward, terminated, truncated, _ = env.step(np.zeros(2))
+        ret += reward
+        if terminated or truncated:
+            returns.append(ret)
+            ret = 0.0
+            obs, _ = env.reset()
+            contexts.append(env.context.copy())
+    assert [len(b) for b in seen] == [1] * 5  # every episode once, as it finished
+    np.testing.assert_allclose([b.contexts[0] for b in seen], contexts[:5])
+    np.testing.assert_allclose([b.returns[0] for b in seen], returns)
+    assert updates == [2, 2] and env.update_log[-1] == {
+        "after_episodes": 4,
+        "batch_episodes": 2,
+        "n": 2,
+    }
+    assert env.update() == {"n": 1} and updates[-1] == 1  # by hand: the one left over
+    # a context given by the caller is played and reported as given
+    obs, _ = env.reset(options={"context": np.array([-3.0, 0.5])})
+    np.testing.assert_allclose(obs[-2:], [-3.0, 0.5])
+
+
+def test_api_errors_name_what_and_where(tmp_path):
+    with pytest.raises(sprl.SprlError, match="Did you mean 'n_envs'"):
+        sprl.train(n_env=4, out=tmp_path / "x")
+    with pytest.raises(sprl.SprlError, match="needs value_fn"):
+        sprl.make_curriculum("plr", env="point_mass")
+    with pytest.raises(sprl.SprlError, match="needs env=NAME or space"):
+        sprl.make_curriculum("random")
+    with pytest.raises(sprl.SprlError, match="unknown parameter"):
+        sprl.make_curriculum("wb_sprl", env="point_mass", dleta=3)
+    with pytest.raises(sprl.SprlError, match="not a sprl run directory"):
+        sprl.load_run(tmp_path)
+    assert not (tmp_path / "x").exists()
