@@ -318,6 +318,7 @@ def build_report(exp: Experiment, aggregate: str = "mean") -> dict[str, Any]:
                     "ci_high": _num(hi),
                 }
             )
+    rank_rows(rows, f"{ev.metric}_mean")
     claims = []
     for claim in spec.claims:
         metric = claim.metric or ev.metric
@@ -351,6 +352,22 @@ def build_report(exp: Experiment, aggregate: str = "mean") -> dict[str, Any]:
         "iqm_all": iqm_all,
         "claims": claims,
     }
+
+
+def rank_rows(rows: list[dict[str, Any]], key: str) -> None:
+    """Set each row's ``rank`` within its target: 1 for the highest ``key`` (every spec's metric
+    is higher-is-better: returns, success rates, the mastered share); ties share a rank (1, 2,
+    2, 4); a row without a value gets None."""
+    for target in dict.fromkeys(r["target"] for r in rows):
+        mine = [r for r in rows if r["target"] == target]
+        scored = [r[key] for r in mine if r[key] is not None]
+        for r in mine:
+            r["rank"] = None if r[key] is None else 1 + sum(v > r[key] for v in scored)
+
+
+def _ranked(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows best first (by ``rank``; unranked last), else in the spec's order."""
+    return sorted(rows, key=lambda r: (r.get("rank") is None, r.get("rank") or 0))
 
 
 def _run_final(run, metric: str, last: int) -> float | None:
@@ -428,6 +445,7 @@ def render_tables(report: dict[str, Any], console) -> None:
             title=f"{report['spec']} (profile {report['profile']}) target {t}: final {metric} "
             f"({report['final']}; mean ± standard error over seeds)"
         )
+        table.add_column("rank", justify="right")
         table.add_column("curriculum")
         table.add_column(metric, justify="right")
         table.add_column("seeds", justify="right")
@@ -437,7 +455,7 @@ def render_tables(report: dict[str, Any], console) -> None:
         if iqm_col:
             table.add_column("IQM [95% CI]", justify="right")
         table.add_column("claims")
-        for r in (r for r in report["rows"] if r["target"] == t):
+        for r in _ranked([r for r in report["rows"] if r["target"] == t]):
             mine = [c for c in claims if r["curriculum"] in (c["a"], c["b"])]
             marks = " ".join(f"{c['id']} {_claim_short(c)}" for c in mine)
             n = r[f"{metric}_n"]
@@ -445,6 +463,7 @@ def render_tables(report: dict[str, Any], console) -> None:
                 f" ({r['complete']}/{r['seeds']} done)" if r["complete"] < r["seeds"] else ""
             )
             table.add_row(
+                "–" if r.get("rank") is None else str(r["rank"]),
                 r["curriculum"],
                 _fmt(r[f"{metric}_mean"], r[f"{metric}_sem"]),
                 seeds,
@@ -506,14 +525,14 @@ def render_markdown(report: dict[str, Any]) -> str:
         if k.endswith("_mean") and k != f"{metric}_mean"
     ]
     for t in dict.fromkeys(r["target"] for r in report["rows"]):
-        head = [metric, "seeds", *extra, *(["IQM [95% CI]"] if iqm_col else [])]
+        head = [metric, "seeds", *extra, *(["IQM [95% CI]"] if iqm_col else []), "rank"]
         lines += [
             f"### target {t}",
             "",
             "| curriculum | " + " | ".join(head) + " |",
             "|---" * (len(head) + 1) + "|",
         ]
-        for r in (r for r in report["rows"] if r["target"] == t):
+        for r in _ranked([r for r in report["rows"] if r["target"] == t]):
             cells = [
                 _fmt(r[f"{metric}_mean"], r[f"{metric}_sem"]),
                 str(r[f"{metric}_n"]),
@@ -521,6 +540,7 @@ def render_markdown(report: dict[str, Any]) -> str:
             ]
             if iqm_col:
                 cells.append(_fmt_iqm(r.get(f"{metric}_iqm"), r["iqm_ci_low"], r["iqm_ci_high"]))
+            cells.append("–" if r.get("rank") is None else str(r["rank"]))
             lines.append(f"| {r['curriculum']} | " + " | ".join(cells) + " |")
         claims = [c for c in report["claims"] if c["target"] == t]
         if claims:

@@ -86,13 +86,23 @@ def plan(
     only: str | None,
     out_dir: Path | None,
     skip_missing: bool,
+    additions: list[str] | None = None,
+    claims: list[str] | None = None,
 ) -> dict[str, Any]:
-    """Load the spec, expand and resolve its runs, and decide what each needs."""
+    """Load the spec, expand and resolve its runs, and decide what each needs.
+
+    ``additions`` (``--with`` items) and ``claims`` (``--claim``) extend the spec first
+    (:mod:`sprlcli.benchmark`).
+    """
+    from sprlcli import benchmark
     from sprlcli import config as cfgmod
     from sprlcli.specs import expand, find_spec, load_spec, parse_only, parse_seeds, profile_of
 
     spec_path = find_spec(name_or_file)
     spec = load_spec(spec_path)
+    base_name, added = spec.name, [benchmark.parse_with(a) for a in additions or []]
+    if added or claims:
+        spec = benchmark.extend_spec(spec, added, claims or [])
     profile_of(spec, profile)
     seed_list = parse_seeds(seeds) if seeds else None
     only_list = parse_only(only, spec, profile) if only else None
@@ -143,7 +153,17 @@ def plan(
                     "run it again."
                 )
         items.append({"run": r, "path": path, "state": state, "done": done, "cfg": cfg})
-    return {"spec": spec, "spec_path": spec_path, "profile": profile, "exp": exp, "items": items}
+    return {
+        "spec": spec,
+        "spec_path": spec_path,
+        "profile": profile,
+        "exp": exp,
+        "items": items,
+        # what --with / --claim made of the spec: the folder's spec.yaml is then this one
+        "spec_yaml": benchmark.spec_yaml(spec) if (added or claims) else None,
+        "base_name": base_name,
+        "additions": [a.name for a in added],
+    }
 
 
 def _write_experiment(p: dict[str, Any]) -> None:
@@ -189,7 +209,7 @@ def _write_experiment(p: dict[str, Any]) -> None:
             key=lambda r: (order.get(r["target"], 99), corder.get(r["curriculum"], 99), r["seed"]),
         ),
     }
-    atomic_write_text(exp / SPEC_COPY, Path(p["spec_path"]).read_text())
+    atomic_write_text(exp / SPEC_COPY, p.get("spec_yaml") or Path(p["spec_path"]).read_text())
     atomic_write_text(meta_path, json.dumps(meta, indent=2))
 
 
@@ -346,19 +366,51 @@ def reproduce(
         bool, typer.Option(help="Run the rest when the spec names a plugin not installed.")
     ] = False,
     plots: Annotated[bool, typer.Option(help="Write the PNG plots at the end.")] = True,
+    with_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--with",
+            help="Add an installed curriculum with its params: mycur[:key=value,...] "
+            "(repeatable). Its runs get their own folder (experiments/SPEC+mycur-PROFILE).",
+        ),
+    ] = None,
+    base: Annotated[
+        Path | None,
+        typer.Option(
+            help="With --with: experiment folder whose complete runs of the spec's curricula "
+            "are reused where their configs match. \\[default: experiments/SPEC-PROFILE]"
+        ),
+    ] = None,
+    claim: Annotated[
+        list[str] | None,
+        typer.Option(help="Also check 'A > B' (one-sided Welch t-test over seeds); repeatable."),
+    ] = None,
 ) -> int:
     """Reproduce a paper experiment: run every missing run, then tabulate and check claims.
 
     Exit 0: all runs complete and every enforced claim holds (or was not checked);
     1: some runs failed (see their log.txt); 5: all runs complete but a claim failed.
     """
-    from sprlcli import launch
+    from sprlcli import benchmark, launch
     from sprlcli import report as rep
 
-    p = plan(name_or_file, profile, seeds, only, out_dir, skip_missing)
+    if base is not None and not with_:
+        raise UsageError("--base only applies with --with (it says where to reuse runs from).")
+    p = plan(name_or_file, profile, seeds, only, out_dir, skip_missing, with_, claim)
     for it in p["items"]:
         if it["state"] == "missing":
             err.print(f"skipping {it['run'].run_id}: {it['reason']}")
+    if with_:
+        found = benchmark.check_base(base, benchmark.default_base(p["base_name"], profile))
+        reused = benchmark.reuse_base_runs(p, found, p["additions"], dry_run) if found else []
+        if not json_out:
+            err.print(
+                f"{'would reuse' if dry_run else 'reusing'} {len(reused)} complete runs of "
+                f"{found} (same resolved configs)"
+                if found
+                else f"no base experiment at {benchmark.default_base(p['base_name'], profile)}: "
+                "the spec's curricula run here too (--base names another folder)."
+            )
     if dry_run:
         _print_plan(p, json_out)
         return 0
@@ -455,8 +507,13 @@ def report(
             "stratified-bootstrap CI."
         ),
     ] = "mean",
+    claim: Annotated[
+        list[str] | None,
+        typer.Option(help="Also check 'A > B' (one-sided Welch t-test over seeds); repeatable."),
+    ] = None,
 ) -> int:
-    """Tables, claim checks and plots of an experiment folder, at any time.
+    """Tables (curricula ranked on the spec's metric), claim checks and plots of an
+    experiment folder, at any time.
 
     report.json, report.md, results.csv, claims.csv and plots/ are rewritten only when a run
     changed since they were written (or with --write). Exit 5 when the experiment is complete
@@ -469,8 +526,13 @@ def report(
         raise UsageError(f"--json and --format {format_} both choose the output; give one.")
     format_ = format_ or "table"
     exp = rep.load_experiment(exp_dir)
+    if claim:
+        from sprlcli.benchmark import extend_spec
+
+        exp.spec = extend_spec(exp.spec, [], claim)
     result = rep.build_report(exp, aggregate=aggregate)
-    written = rep.write_outputs(exp, result, plots=plots, force=write)
+    # Asked claims change the report though no run changed: its files are rewritten then.
+    written = rep.write_outputs(exp, result, plots=plots, force=write or bool(claim))
     if not written:
         err.print(f"no run changed since the last report; its files in {exp_dir} are current.")
     if json_out:

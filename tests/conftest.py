@@ -32,3 +32,18 @@ def run_sprl(
 @pytest.fixture
 def sprl():
     return run_sprl
+
+
+PLUGIN_PKG = Path(__file__).parent / "plugin_pkg"
+
+
+@pytest.fixture(scope="module")
+def installed_plugin():
+    """tests/plugin_pkg (a third-party curriculum, fixed_context) pip-installed for a module."""
+    pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation"]
+    subprocess.run([*pip, str(PLUGIN_PKG)], check=True)
+    yield
+    subprocess.run(
+        [sys.executable, "-m", "pip", "uninstall", "--yes", "--quiet", "sprl-example-plugin"],
+        check=False,
+    )

@@ -3,25 +3,10 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
-import pytest
 import yaml
 
-PKG = Path(__file__).parent / "plugin_pkg"
-
-
-@pytest.fixture(scope="module")
-def installed_plugin():
-    pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation"]
-    subprocess.run([*pip, str(PKG)], check=True)
-    yield
-    subprocess.run(
-        [sys.executable, "-m", "pip", "uninstall", "--yes", "--quiet", "sprl-example-plugin"],
-        check=False,
-    )
+# installed_plugin (tests/conftest.py) pip-installs tests/plugin_pkg for this module.
 
 
 def test_listed_checked_and_trained(installed_plugin, sprl, tmp_path):
