@@ -436,6 +436,22 @@ def test_latest_cannot_point_outside_its_run(run_copy, tmp_path):
     assert "not a checkpoint name" in run.notes[0]
 
 
+def test_only_a_run_folder_itself_may_be_a_symlink_out_of_its_experiment(tmp_path):
+    """`reproduce --with` links base runs in; a linked folder above a run still escapes."""
+    from sprlcli.errors import ConfigError
+    from sprlcli.report import confined_run_path
+
+    exp, other = tmp_path / "exp", tmp_path / "other"
+    (exp / "runs").mkdir(parents=True)
+    (other / "seed0").mkdir(parents=True)
+    (exp / "runs" / "seed0").symlink_to(other / "seed0")
+    (exp / "up").symlink_to(other)
+    meta = exp / "experiment.json"
+    assert confined_run_path(exp, "runs/seed0", meta) == exp / "runs" / "seed0"
+    with pytest.raises(ConfigError, match="not inside"):
+        confined_run_path(exp, "up/seed0", meta)
+
+
 def test_resume_with_zero_iterations_is_refused_and_changes_nothing(run_copy):
     from sprlcli.errors import ConfigError
     from sprlcli.resume import prepare_resume
