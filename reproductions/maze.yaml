@@ -1,11 +1,11 @@
-# Maze (paper section 5.1, Figure 3; REFERENCE section 3).
+# Maze (paper section 5.1, Figure 2; REFERENCE section 3).
 name: maze
 description: >-
   A sphere in a square ring maze (MuJoCo); context = goal position in [-3, 15]^2; sparse
   reward 1 within 0.15 of the goal. Target mu: uniform over the whole box (most goals lie in
   walls or the inner block). Metric: success rate on mu; the success rate on the feasible
   goals is reported beside it.
-paper: "Metrics Matter: A Closer Look on Self-Paced RL, section 5.1, Figure 3, Table 1"
+paper: "Metrics Matter: A Closer Look on Self-Paced RL, section 5.1, Figure 2, Table 1"
 env:
   name: maze
   params: {batched: true}

@@ -1,11 +1,11 @@
-# Point-mass gate (paper section 5.2, Figures 2, 4, 5; REFERENCE section 3).
+# Point-mass gate (paper section 5.2, Figures 3 to 5 and 7; REFERENCE section 3).
 # Every hyperparameter is pinned here; `sprl reproduce point_mass --dry-run` lists the runs.
 name: point_mass
 description: >-
   Point-mass through a gate with context (gate position, gate width) in [-4, 4] x [0.5, 8].
   Targets mu1 (two narrow Gaussians at gates (-3, 0.5) and (3, 0.5)) and mu2 (the same two
   points as atoms). Metric: mean discounted return on the target (gamma 0.95, horizon 100).
-paper: "Metrics Matter: A Closer Look on Self-Paced RL, section 5.2, Figures 2, 4 and 5, Table 1"
+paper: "Metrics Matter: A Closer Look on Self-Paced RL, section 5.2, Figures 3 to 5 and 7, Table 1"
 env:
   name: point_mass
   params: {}
