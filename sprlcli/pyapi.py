@@ -229,6 +229,65 @@ def _default_initial(space: ContextSpace) -> Callable[[str], Distribution]:
     return initial
 
 
+def curriculum_context(
+    *,
+    env: EnvPlugin | None = None,
+    space: ContextSpace | Sequence[Any] | None = None,
+    target: Distribution | str | None = None,
+    initial: Distribution | Callable[[str], Distribution] | None = None,
+    seed: int = 0,
+    gamma: float | None = None,
+    value_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+    policy_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+    initial_obs_fn: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None,
+    steps_per_iteration: int = 0,
+    horizon: int | None = None,
+    where: str = "sprl.make_curriculum",
+) -> CurriculumContext:
+    """The :class:`CurriculumContext` that :func:`make_curriculum` builds (its defaults).
+
+    Shared with :func:`sprlcli.testing.make_curriculum_context`, so a plugin's tests see the
+    same context a curriculum made from Python sees. ``horizon`` defaults to the env's;
+    ``where`` names the caller in errors.
+    """
+    if env is None and space is None:
+        raise ConfigError(f"{where} needs env=NAME or space=(low, high) to know the contexts.")
+    ctx_space = _as_space(space) if space is not None else env.context_space
+    if isinstance(target, str) or (target is None and env is not None):
+        if env is None:
+            raise ConfigError(f"target='{target}' names an env target; pass env=NAME too.")
+        targets = env.targets()
+        tname = target or type(env).default_target
+        if tname not in targets:
+            raise ConfigError(
+                f"unknown target '{tname}' ({where} target=). Allowed: {', '.join(targets)}."
+            )
+        target = targets[tname]
+    elif target is None:
+        target = Uniform(ctx_space.low, ctx_space.high)
+    if isinstance(initial, Distribution):
+        fixed = initial
+        initial_fn: Callable[[str], Distribution] = lambda family: fixed  # noqa: E731
+    elif initial is not None:
+        initial_fn = initial
+    else:
+        initial_fn = env.initial_distribution if env else _default_initial(ctx_space)
+    if horizon is None and env is not None:
+        horizon = env.horizon
+    return CurriculumContext(
+        space=ctx_space,
+        target=target,
+        initial=initial_fn,
+        rng=np.random.default_rng(seed),
+        gamma=gamma if gamma is not None else (env.gamma if env else 0.99),
+        value_fn=value_fn,
+        policy_fn=policy_fn,
+        initial_obs_fn=initial_obs_fn or (env.initial_observations if env else None),
+        steps_per_iteration=steps_per_iteration,
+        extras={"horizon": horizon} if horizon is not None else {},
+    )
+
+
 def make_curriculum(
     name: str,
     *,
@@ -261,38 +320,17 @@ def make_curriculum(
             "contexts."
         )
     cls = registry.load("curricula", name)
-    ctx_space = _as_space(space) if space is not None else plugin.context_space
-    if isinstance(target, str) or (target is None and plugin is not None):
-        if plugin is None:
-            raise ConfigError(f"target='{target}' names an env target; pass env=NAME too.")
-        targets = plugin.targets()
-        tname = target or type(plugin).default_target
-        if tname not in targets:
-            raise ConfigError(
-                f"unknown target '{tname}' (sprl.make_curriculum target=). Allowed: "
-                f"{', '.join(targets)}."
-            )
-        target = targets[tname]
-    elif target is None:
-        target = Uniform(ctx_space.low, ctx_space.high)
-    if isinstance(initial, Distribution):
-        fixed = initial
-        initial_fn: Callable[[str], Distribution] = lambda family: fixed  # noqa: E731
-    elif initial is not None:
-        initial_fn = initial
-    else:
-        initial_fn = plugin.initial_distribution if plugin else _default_initial(ctx_space)
-    ctx = CurriculumContext(
-        space=ctx_space,
+    ctx = curriculum_context(
+        env=plugin,
+        space=space,
         target=target,
-        initial=initial_fn,
-        rng=np.random.default_rng(seed),
-        gamma=gamma if gamma is not None else (plugin.gamma if plugin else 0.99),
+        initial=initial,
+        seed=seed,
+        gamma=gamma,
         value_fn=value_fn,
         policy_fn=policy_fn,
-        initial_obs_fn=initial_obs_fn or (plugin.initial_observations if plugin else None),
+        initial_obs_fn=initial_obs_fn,
         steps_per_iteration=steps_per_iteration,
-        extras={"horizon": plugin.horizon} if plugin else {},
     )
     missing = [f for f in getattr(cls, "requires", ()) if getattr(ctx, f, None) is None]
     if missing:
