@@ -126,6 +126,47 @@ def load(kind: str, name: str) -> type:
     return obj
 
 
+def curriculum_table_problems(env_cls: type, env_name: str | None = None) -> list[str]:
+    """What is wrong with an env's ``curriculum_table`` given the installed curricula.
+
+    A key that names no installed curriculum (a typo, most often) would silently give that
+    curriculum no paper defaults, and a parameter its ``Params`` does not have would fail
+    only when a run starts: both are reported, with "did you mean". Fields the table leaves
+    out are not its problem (the user's config may give them).
+    """
+    from pydantic import ValidationError
+
+    from sprlcli.config import validate_params  # config imports this module
+    from sprlcli.errors import ConfigError
+
+    label = env_name or env_cls.__name__
+    problems: list[str] = []
+    for key, entry in getattr(env_cls, "curriculum_table", {}).items():
+        where = f"env '{label}' curriculum_table['{key}']"
+        try:
+            find("curricula", key)
+        except PluginError as exc:  # unknown, with "did you mean"
+            problems.append(f"{where}: {exc.message}")
+            continue
+        try:
+            cur_cls = load("curricula", key)
+        except PluginError:
+            continue  # a broken curriculum is reported as that plugin's own failure
+        if not isinstance(entry, dict):
+            problems.append(f"{where} is a {type(entry).__name__}, not a dict of parameters")
+            continue
+        try:
+            cur_cls.Params.model_validate(entry)
+        except ValidationError as exc:
+            if all(err["type"] == "missing" for err in exc.errors()):
+                continue
+            try:
+                validate_params("curricula", key, cur_cls, entry, where)
+            except ConfigError as formatted:
+                problems.append(formatted.message)
+    return problems
+
+
 @dataclass(frozen=True)
 class CheckResult:
     info: PluginInfo
@@ -134,7 +175,11 @@ class CheckResult:
 
 
 def check(kind: str | None = None, name: str | None = None) -> list[CheckResult]:
-    """Load and validate plugins (all, one kind, or one name across kinds)."""
+    """Load and validate plugins (all, one kind, or one name across kinds).
+
+    An env's ``curriculum_table`` is cross-checked against the installed curricula too
+    (:func:`curriculum_table_problems`).
+    """
     kinds = [kind] if kind else list(GROUPS)
     results = []
     for k in kinds:
@@ -142,8 +187,15 @@ def check(kind: str | None = None, name: str | None = None) -> list[CheckResult]
             if name is not None and info.name != name:
                 continue
             try:
-                load(k, info.name)
-                results.append(CheckResult(info, True))
+                cls = load(k, info.name)
             except PluginError as exc:
                 results.append(CheckResult(info, False, exc.message))
+                continue
+            problems = curriculum_table_problems(cls, info.name) if k == "envs" else []
+            if problems:
+                error = f"{info.describe()} has a curriculum_table that does not fit the "
+                error += "installed curricula: " + "; ".join(problems)
+                results.append(CheckResult(info, False, error))
+            else:
+                results.append(CheckResult(info, True))
     return results
