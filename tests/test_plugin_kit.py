@@ -28,8 +28,12 @@ from sprlcli.testing import (
 )
 
 # Small settings for the built-ins whose defaults take seconds (GoalGAN pretrains 500 GAN
-# steps); a plugin not named here is checked with its defaults.
+# steps) or whose learned phase the check's ~120 episodes would not reach (PLR replays once
+# its buffer is full, ALP-GMM fits its first mixture after n_rollout episodes); a plugin not
+# named here is checked with its defaults.
 CURRICULUM_PARAMS = {
+    "plr": {"buffer_size": 20},
+    "alp_gmm": {"n_rollout": 40, "k_max": 4},
     "goal_gan": {
         "gan_steps": 5,
         "pretrain_steps": 5,
@@ -271,11 +275,6 @@ def test_plugins_check_reports_curriculum_table_typos(typo_env, capfd):
     # the kit runs the same cross-check
     with pytest.raises(PluginCheckError, match="curriculum_table"):
         check_env_plugin(_TypoTable)
-
-
-def test_builtin_curriculum_tables_fit_the_builtin_curricula():
-    for name in installed("envs"):
-        assert registry.curriculum_table_problems(registry.load("envs", name), name) == []
 
 
 def test_the_docs_show_the_example_plugins_own_tests():
