@@ -47,9 +47,6 @@ CURRICULUM_PARAMS = {
     "wb_sprl": {"n_particles": 100},
 }
 AGENT_PARAMS = {"sac": {"buffer_size": 1000, "learning_starts": 32}}
-# Stump tracks names every variant's box as a target, also the boxes reaching past the chosen
-# variant's (docs/envs_stump_tracks.md: "only sensible with that variant").
-OUTSIDE_TARGETS = {"stump_tracks": ("mostly_unfeasible", "mostly_trivial")}
 
 
 def installed(kind: str) -> list[str]:
@@ -63,7 +60,7 @@ def test_every_installed_curriculum_passes_the_kit(name):
 
 @pytest.mark.parametrize("name", installed("envs"))
 def test_every_installed_env_passes_the_kit(name):
-    check_env_plugin(registry.load("envs", name), outside_targets=OUTSIDE_TARGETS.get(name, ()))
+    check_env_plugin(registry.load("envs", name))
 
 
 @pytest.mark.parametrize("name", installed("agents"))

@@ -207,9 +207,12 @@ def test_params_and_context_spaces():
         assert np.array_equal(plugin.context_space.low, low)
         assert np.array_equal(plugin.context_space.high, high)
         targets = plugin.targets()
-        assert set(targets) == {"uniform", *boxes}
+        # only the boxes inside this variant's: default lies inside both others, no box in it
+        inside = {n for n, (lo, hi) in boxes.items() if np.all(lo >= low) and np.all(hi <= high)}
+        assert set(targets) == {"uniform", *inside} and variant in targets
         assert np.array_equal(targets["uniform"].low, low)
-        for name, (lo, hi) in boxes.items():
+        for name in inside:
+            lo, hi = boxes[name]
             assert np.array_equal(targets[name].low, lo) and np.array_equal(targets[name].high, hi)
     with pytest.raises(pydantic.ValidationError):
         StumpTracksPlugin.Params(variant="hard")

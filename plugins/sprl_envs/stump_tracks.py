@@ -354,8 +354,15 @@ class StumpTracksPlugin(EnvPlugin):
         return self._space
 
     def targets(self) -> dict[str, Distribution]:
-        named = {name: Uniform(lo, hi) for name, (lo, hi) in VARIANT_BOXES.items()}
-        return {"uniform": Uniform(self._space.low, self._space.high), **named}
+        # Only the task spaces inside this variant's box: a target outside it would be piled up
+        # on the box's edge by the loop's projection, i.e. silently be another target.
+        low, high = self._space.low, self._space.high
+        named = {
+            name: Uniform(lo, hi)
+            for name, (lo, hi) in VARIANT_BOXES.items()
+            if np.all(np.asarray(lo) >= low) and np.all(np.asarray(hi) <= high)
+        }
+        return {"uniform": Uniform(low, high), **named}
 
     def initial_distribution(self, family: str) -> Distribution:
         low, high = self._space.low, self._space.high
