@@ -130,7 +130,8 @@ profiles:
     description: >-
       The paper's per-run budget and evaluation protocol (400 x 10000 steps, n_offset 5, 100
       goals every 10 iterations), 3 seeds, the curricula the claims compare plus Default and
-      Random: 15 runs.
+      Random: 15 runs. Projected from Default's measured 2.2 CPU-seconds per iteration: about 4
+      to 5 CPU-hours, 2 to 2.5 hours on 2 quiet cores with --jobs 2.
     seeds: 3
     curricula: [default, random, g_sprl, np_sprl, wb_sprl]
   short:

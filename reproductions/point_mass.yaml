@@ -133,7 +133,8 @@ profiles:
     description: >-
       The paper's per-run budget and evaluation protocol (200 x 4096 steps, n_offset 5, 50
       target episodes every 5 iterations), 3 seeds, the curricula the claims compare plus
-      Default and Random: 30 runs.
+      Default and Random: 30 runs. Measured 2026-12-15: 0.61 CPU-hours, about 20 minutes on 2
+      quiet cores with --jobs 2; every claim holds (docs/results/point_mass-quick).
     seeds: 3
     curricula: [default, random, g_sprl, np_sprl, wb_sprl]
   short:
