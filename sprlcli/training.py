@@ -211,9 +211,18 @@ class Session:
             self.updates.append({"iteration": self.iteration, **info})
             row.update({f"cur_{k}": v for k, v in info.items() if _is_scalar(v)})
         last = self.iteration == t.iterations
+        eval_s = 0.0
         if last or (t.eval_every and self.iteration % t.eval_every == 0):
+            e0 = time.perf_counter()
             row.update(self.evaluate_now())
-        row.update({"learn_s": round(learn_s, 3), "update_s": round(update_s, 4)})
+            eval_s = time.perf_counter() - e0
+        row.update(
+            {
+                "learn_s": round(learn_s, 3),
+                "update_s": round(update_s, 4),
+                "eval_s": round(eval_s, 4),
+            }
+        )
         row["time_s"] = round(time.perf_counter() - start, 3)
         self.rows.append(row)
         return row
@@ -284,13 +293,19 @@ def train(
     try:
         while session.iteration < t.iterations:
             row = session.run_iteration(callback)
+            c0 = time.perf_counter()
             session.snapshot(run)
             last = session.iteration == t.iterations
             if last or session.iteration % t.checkpoint_every == 0:
                 run.save_checkpoint(session.iteration, session.state(), session.agent.save)
                 run.write_metrics(session.rows)
                 run.write_updates(session.updates)
+            # Known only once written, so the files carry it from the next write on (the last
+            # row's from the write after the loop); the checkpoint's copy of this row lacks it.
+            row["checkpoint_s"] = round(time.perf_counter() - c0, 4)
             emit("iteration", row)
+        if session.rows and "checkpoint_s" in session.rows[-1]:
+            run.write_metrics(session.rows)
         run.final_model.parent.mkdir(parents=True, exist_ok=True)
         session.agent.save(str(run.final_model), include_buffers=False)
         run.mark_complete()

@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 SMALL = ["--steps-per-iteration", "512", "--n-envs", "4", "--set", "train.eval_episodes=8"]
-TIME_COLUMNS = {"learn_s", "update_s", "time_s"}
+TIME_COLUMNS = {"learn_s", "update_s", "eval_s", "checkpoint_s", "time_s"}
 
 
 def read_rows(run: Path) -> list[dict[str, str]]:
@@ -149,9 +149,11 @@ def test_sigkill_then_resume_keeps_finished_iterations(tmp_path):
     assert res.returncode == 0, res.stderr
     after = read_rows(run)
     assert [int(r["iteration"]) for r in after] == list(range(1, 7))
-    for old, new in zip(before, after[:done], strict=True):  # finished iterations are kept
-        assert {k: v for k, v in old.items() if v} == {
-            k: v for k, v in new.items() if v and k in old
+    # Finished iterations are kept (a row's checkpoint_s reaches the files one write later,
+    # so the timing columns may differ by the row the kill interrupted).
+    for old, new in zip(before, after[:done], strict=True):
+        assert {k: v for k, v in old.items() if v and k not in TIME_COLUMNS} == {
+            k: v for k, v in new.items() if v and k in old and k not in TIME_COLUMNS
         }
     assert int(after[-1]["env_steps"]) == 6 * 2048
     assert (run / "COMPLETE").exists()
