@@ -56,22 +56,30 @@ VERSIONED_PACKAGES = (
 KEEP_CHECKPOINTS = 2
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: Path, data: bytes, durable: bool = True) -> None:
+    """Write ``path`` whole or not at all: a temporary file renamed over it.
+
+    ``durable`` also fsyncs the data before the rename (4 ms on the benchmark machine). The
+    files a run rewrites every iteration skip it: the rename alone already means a killed
+    process leaves the old or the new file, never a torn one, and the metrics files are
+    rebuilt from the checkpoint on resume.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                fh.flush()
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
+def atomic_write_text(path: Path, text: str, durable: bool = True) -> None:
+    atomic_write_bytes(path, text.encode(), durable)
 
 
 def package_versions() -> dict[str, str]:
@@ -94,7 +102,42 @@ def save_snapshot_npz(
         arrays["weights"] = np.asarray(weights, dtype=float)
     arrays.update({k: np.asarray(v) for k, v in extra.items() if k not in arrays})
     np.savez(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue(), durable=False)  # one per iteration
+
+
+class LineCache:
+    """Formatted lines of dicts that, once written, only ever gain keys (metrics rows get
+    ``checkpoint_s`` one write later; update records never change).
+
+    The metrics files are rewritten whole every iteration; formatting all rows again made
+    that O(iterations) per iteration (7 ms at 200 rows). A line is reformatted only for a
+    dict it has not seen at that position, or one that has grown since.
+    """
+
+    def __init__(self) -> None:
+        self._entries: list[tuple[dict[str, Any], int, str]] = []
+        self._context: Any = None
+
+    def lines(self, items: list[dict[str, Any]], fmt, context: Any = None) -> list[str]:
+        """``fmt(item)`` for every item, reusing lines formatted under the same ``context``."""
+        if context != self._context:
+            self._entries, self._context = [], context
+        out = []
+        for i, item in enumerate(items):
+            if i < len(self._entries):
+                seen, size, line = self._entries[i]
+                if seen is item and size == len(item):
+                    out.append(line)
+                    continue
+            line = fmt(item)
+            entry = (item, len(item), line)
+            if i < len(self._entries):
+                self._entries[i] = entry
+            else:
+                self._entries.append(entry)
+            out.append(line)
+        del self._entries[len(items) :]
+        return out
 
 
 class RunDir:
@@ -102,6 +145,8 @@ class RunDir:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        self._metrics_lines = LineCache()
+        self._update_lines = LineCache()
 
     # -- creation -------------------------------------------------------------------------------
 
@@ -205,13 +250,23 @@ class RunDir:
 
     def write_metrics(self, rows: list[dict[str, Any]]) -> None:
         fields: list[str] = []
+        seen: set[str] = set()
         for row in rows:
-            fields.extend(k for k in row if k not in fields)
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=fields, restval="")
-        writer.writeheader()
-        writer.writerows(rows)
-        atomic_write_text(self.path / "metrics.csv", buf.getvalue())
+            for k in row:
+                if k not in seen:
+                    seen.add(k)
+                    fields.append(k)
+
+        def fmt(row: dict[str, Any]) -> str:
+            buf = io.StringIO()
+            csv.writer(buf).writerow([row.get(k, "") for k in fields])
+            return buf.getvalue()
+
+        header = io.StringIO()
+        csv.writer(header).writerow(fields)
+        lines = self._metrics_lines.lines(rows, fmt, context=tuple(fields))
+        text = header.getvalue() + "".join(lines)
+        atomic_write_text(self.path / "metrics.csv", text, durable=False)
 
     def read_metrics(self) -> list[dict[str, str]]:
         path = self.path / "metrics.csv"
@@ -221,8 +276,10 @@ class RunDir:
             return list(csv.DictReader(fh))
 
     def write_updates(self, updates: Iterable[dict[str, Any]]) -> None:
-        text = "".join(json.dumps(u, default=_json_default) + "\n" for u in updates)
-        atomic_write_text(self.path / "updates.jsonl", text)
+        lines = self._update_lines.lines(
+            list(updates), lambda u: json.dumps(u, default=_json_default) + "\n"
+        )
+        atomic_write_text(self.path / "updates.jsonl", "".join(lines), durable=False)
 
     # -- checkpoints ----------------------------------------------------------------------------
 
@@ -242,7 +299,7 @@ class RunDir:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        atomic_write_text(self.checkpoints / "LATEST", name)
+        atomic_write_text(self.checkpoints / "LATEST", name, durable=False)
         for old in sorted(self.checkpoints.glob("iter_*"))[:-KEEP_CHECKPOINTS]:
             shutil.rmtree(old, ignore_errors=True)
 
