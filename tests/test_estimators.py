@@ -87,6 +87,30 @@ def test_nadaraya_watson_is_stable_at_huge_distances():
     assert np.isfinite(out).all() and out[0] == pytest.approx(-1.0)
 
 
+def _nadaraya_watson_logsumexp(query, contexts, values, h, fallback, prior):
+    """The original formulation (prior as an appended column, scipy's logsumexp)."""
+    from scipy.spatial.distance import cdist
+    from scipy.special import logsumexp
+
+    logk = -0.5 * cdist(query / h, contexts / h, "sqeuclidean")
+    logk = np.concatenate([logk, np.full((len(query), 1), prior)], axis=1)
+    w = np.exp(logk - logsumexp(logk, axis=1, keepdims=True))
+    return w @ np.append(values, fallback)
+
+
+@pytest.mark.parametrize("scale", [0.05, 1.0, 30.0])
+def test_nadaraya_watson_equals_the_logsumexp_formulation(scale):
+    """The fast form changes round-off only: near data, far from it, and in between."""
+    rng = np.random.default_rng(0)
+    contexts = rng.uniform(-4, 4, size=(300, 2))
+    values = rng.normal(5.0, 2.0, size=300)
+    query = scale * rng.normal(size=(200, 2))
+    h = np.array([0.8, 0.75])
+    got = nadaraya_watson(query, contexts, values, h, -1.0)
+    want = _nadaraya_watson_logsumexp(query, contexts, values, h, -1.0, -4.5)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
 def test_window_snaps_to_support_keeps_last_values_and_defaults_unseen():
     est = WindowEstimator(EstimatorParams(window=3, value="success"), SUPPORT)
     assert np.allclose(est.predict(SUPPORT.support), 0.0)
