@@ -73,7 +73,11 @@ class OTResult:
 
 @dataclass(frozen=True)
 class BarycenterResult:
-    """A free-support barycenter: particles with masses, and how it was computed."""
+    """A free-support barycenter: particles with masses, and how it was computed.
+
+    ``w2[k]`` is W2 from the barycenter to set k read off the transports the barycenter
+    solved (no further OT solve; see :func:`barycenter`), or None where they do not give it.
+    """
 
     particles: np.ndarray
     weights: np.ndarray | None
@@ -81,6 +85,32 @@ class BarycenterResult:
     iterations: int
     converged: bool
     seconds: float
+    w2: list[float | None] | None = None
+
+
+def set_threads(n: int) -> None:
+    """Run torch's and KeOps' CPU work on ``n`` threads.
+
+    torch ships its own OpenMP runtime, while KeOps' compiled kernels link the system
+    ``libgomp``, so ``torch.set_num_threads`` alone leaves KeOps on every core. With a
+    spinning OpenMP runtime and another busy process on the machine, every parallel region
+    waits for a descheduled thread: the 10,000-particle barycenter took 10 to 15x longer.
+    (``OMP_WAIT_POLICY=PASSIVE`` in the environment before torch and KeOps load makes idle
+    threads sleep instead; ``sprl barycenter`` sets it.)
+    """
+    import ctypes
+    import ctypes.util
+
+    import torch
+
+    torch.set_num_threads(n)
+    name = ctypes.util.find_library("gomp")
+    if name is None:
+        return
+    try:
+        ctypes.CDLL(name).omp_set_num_threads(int(n))
+    except (OSError, AttributeError):
+        pass  # no system OpenMP runtime: KeOps was built without one
 
 
 def keops_available() -> bool:
@@ -154,17 +184,57 @@ def _exact_1d(
     return _barycentric_projection(plan @ y, np.asarray(plan.sum(axis=1)).ravel(), x), cost
 
 
+def merge_duplicates(y: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct rows of ``y`` with their summed masses (``y`` and ``b`` if all differ)."""
+    unique, inverse = np.unique(y, axis=0, return_inverse=True)
+    if len(unique) == len(y):
+        return y, b
+    return unique, np.bincount(inverse.reshape(-1), weights=b, minlength=len(unique))
+
+
+def _distinct_rows(x: np.ndarray) -> bool:
+    return len(np.unique(x, axis=0)) == len(x)
+
+
+def _snap_whole_rows(plan: np.ndarray, a: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
+    """Rows sending all their mass but round-off to one target send exactly ``a_i`` there.
+
+    Merged targets carry summed masses, and the network simplex then leaves splits of
+    ~1e-17 that the plan over the unmerged copies (one entry ``a_i`` per row) does not have.
+    """
+    top = plan.argmax(axis=1)
+    rows = np.flatnonzero(plan[np.arange(len(plan)), top] >= a * (1.0 - rtol))
+    plan[rows] = 0.0
+    plan[rows, top[rows]] = a[rows]
+    return plan
+
+
 def _exact(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
     import ot
     from scipy.spatial.distance import cdist
 
     if x.shape[1] == 1:
         return _exact_1d(x, y, a, b)
+    # Targets such as the point-mass mu2 (500 samples of 2 atoms) or WB-SPRL's p_J
+    # (resampled candidates) repeat points; the network simplex on 500 x 2 instead of
+    # 500 x 500 takes 1 ms instead of 15. For distinct sources the optimal assignment is
+    # unique up to the copies of a point, so the merged problem has the same map (bit for
+    # bit once whole rows are snapped; tests/test_ot.py) and the same cost up to round-off.
+    # Repeated sources make the optimum degenerate (merging would pick another optimal
+    # plan, another map): those problems are solved as given.
+    merged = _distinct_rows(x)
+    if merged:
+        merged_y, merged_b = merge_duplicates(y, b)
+        merged = len(merged_y) < len(y)
+    if merged:
+        y, b = merged_y, merged_b
     cost = cdist(x, y, "sqeuclidean")
     # POT's default iteration cap (1e5) stops short of optimality beyond ~1000 particles.
     plan, log = ot.emd(a, b, cost, numItermax=max(100_000, 50 * cost.size), log=True)
     if log.get("warning"):
         raise RuntimeError(f"exact OT (ot.emd) did not converge: {log['warning']}")
+    if merged:
+        plan = _snap_whole_rows(plan, a)
     return _barycentric_projection(plan @ y, plan.sum(axis=1), x), float(np.sum(plan * cost))
 
 
@@ -464,14 +534,18 @@ def barycenter(
     )
     used = resolve_backend(len(z), max(len(s) for s in xs), xs[0].shape[1], backend)
     converged, it = False, 0
+    costs: list[float | None] = [None] * len(xs)
+    mccann = False
     while it < max_iter:
         it += 1
         new = np.zeros_like(z)
+        costs = [None] * len(xs)
         for k, s in enumerate(xs):
             if w[k] == 0.0:
                 continue
             if skip_ref and k == ref:
                 new += w[k] * z
+                costs[k] = 0.0
                 continue
             res = transport(
                 z,
@@ -483,16 +557,48 @@ def barycenter(
                 scaling=scaling,
             )
             used = res.backend
+            costs[k] = res.cost
             new += w[k] * res.mapped
         move = float(np.sqrt(np.sum(z_mass[:, None] * (new - z) ** 2)))
         z = new
         if skip_ref and len(xs) == 2:
-            converged = True
+            converged = mccann = True
             break
         skip_ref = False
         # Entropic maps carry O(blur) noise, so moves below the blur are not progress.
         if move <= tol * spread + (blur if used.startswith("sinkhorn") else 0.0):
             converged = True
             break
+    distances = barycenter_distances(costs, w, ref, mccann, converged)
     weights_out = None if n is not None or sw[ref] is None else z_mass
-    return BarycenterResult(z, weights_out, used, it, converged, time.perf_counter() - start)
+    seconds = time.perf_counter() - start
+    return BarycenterResult(z, weights_out, used, it, converged, seconds, distances)
+
+
+def barycenter_distances(
+    costs: Sequence[float | None],
+    weights: np.ndarray,
+    ref: int,
+    mccann: bool,
+    converged: bool,
+) -> list[float | None]:
+    """W2 from the barycenter to each set, from the squared costs of the last transports.
+
+    ``mccann`` (K = 2, one solve from the reference X_r to the other set X_o, cost W^2): the
+    barycenter is the point at t = w_o on the geodesic, so it lies t W from X_r and
+    (1 - t) W from X_o (exact for an exact plan). After a converged fixed point, the last
+    transports left from a support that moved less than the tolerance since, so
+    sqrt(cost_k) is W2 to set k up to that move. Otherwise (not converged, a zero weight:
+    no transport to that set) the entry is None.
+    """
+    out: list[float | None] = [None] * len(costs)
+    if mccann:
+        other = 1 - ref
+        if costs[other] is not None:
+            dist = float(np.sqrt(max(costs[other], 0.0)))
+            out[ref] = float(weights[other]) * dist
+            out[other] = float(weights[ref]) * dist
+        return out
+    if converged:
+        out = [None if c is None else float(np.sqrt(max(c, 0.0))) for c in costs]
+    return out

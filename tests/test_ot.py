@@ -316,3 +316,40 @@ def test_multiscale_on_atoms_gives_the_exact_cost(monkeypatch):
     assert res.backend.split("@")[0] == "sinkhorn/multiscale"
     exact = sot.transport(x, y, backend="exact")
     assert res.cost == pytest.approx(exact.cost, rel=0.01)
+
+
+def test_exact_transport_merges_repeated_targets_without_changing_the_map():
+    """mu2-like targets (samples of 2 atoms) and resampled p_J give the map of the unmerged
+    network simplex bit for bit, and its cost to round-off."""
+    import ot
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform([-4, 0.5], [4, 8], size=(300, 2))
+    cands = rng.uniform([-4, 0.5], [4, 8], size=(60, 2))
+    for y in (
+        np.array([[-3.0, 0.5], [3.0, 0.5]])[rng.integers(0, 2, 300)],
+        cands[rng.integers(0, 60, 300)],
+    ):
+        a = np.full(300, 1 / 300)
+        cost = cdist(x, y, "sqeuclidean")
+        plan = ot.emd(a, a, cost, numItermax=10**7)
+        want = plan @ y / plan.sum(axis=1, keepdims=True)
+        res = sot.transport(x, y, backend="exact")
+        np.testing.assert_array_equal(res.mapped, want)
+        assert res.cost == pytest.approx(float(np.sum(plan * cost)), rel=1e-12)
+    u, m = sot.merge_duplicates(np.array([[1.0, 2.0], [0.0, 0.0], [1.0, 2.0]]), np.full(3, 1 / 3))
+    assert u.tolist() == [[0.0, 0.0], [1.0, 2.0]] and m == pytest.approx([1 / 3, 2 / 3])
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_barycenter_w2_from_its_own_transports(k):
+    """K = 2: the geodesic split of W2 between the inputs; K = 3, converged: the last maps'
+    costs. Both match a fresh exact solve from the barycenter."""
+    rng = np.random.default_rng(k)
+    sets = [rng.normal(2.0 * j, 1.0 + 0.3 * j, size=(200, 2)) for j in range(k)]
+    w = np.array([0.3, 0.7]) if k == 2 else np.array([0.2, 0.3, 0.5])
+    res = sot.barycenter(sets, w, backend="exact", tol=1e-6, max_iter=100)
+    assert res.converged and res.w2 is not None
+    for s, dist in zip(sets, res.w2, strict=True):
+        fresh = np.sqrt(sot.transport(res.particles, s, backend="exact").cost)
+        assert dist == pytest.approx(fresh, rel=1e-3, abs=1e-6)
