@@ -34,6 +34,7 @@ from sprlcli.particles_io import (
 
 PLOT_FORMATS = (".png", ".pdf", ".svg")
 WEIGHT_SUM_TOL = 1e-6
+W2_MODES = ("plan", "debiased", "none")
 
 
 def _is_float(token: str) -> bool:
@@ -158,6 +159,38 @@ def check_output_path_plot(path: Path, overwrite: bool) -> None:
         raise ConfigError(f"Plot file '{path}' already exists; pass --overwrite to replace it.")
 
 
+def distances(
+    res: sot.BarycenterResult,
+    sets: list[ParticleSet],
+    mode: str,
+    backend: str,
+    blur: float,
+    scaling: float,
+) -> list[float | None]:
+    """The W2 column: from the barycenter's own transports, debiased Sinkhorn, or none.
+
+    ``plan`` reads W2 off the transports the barycenter already solved (for two inputs the
+    geodesic split of their distance, exact with an exact plan; see
+    :func:`sprlcli.ot.barycenter_distances`) and solves one plain OT problem for any input
+    they do not cover. ``debiased`` computes each from scratch as the debiased Sinkhorn
+    divergence (three OT problems each, ~3x the barycenter per input with KeOps).
+    """
+    if mode == "none":
+        return [None] * len(sets)
+    known = res.w2 if mode == "plan" and res.w2 is not None else [None] * len(sets)
+    out: list[float | None] = []
+    for s, dist in zip(sets, known, strict=True):
+        if dist is None:
+            kw = {"x_weights": res.weights, "y_weights": s.weights, "backend": backend}
+            kw.update(blur=blur, scaling=scaling)
+            if mode == "plan":
+                dist = float(np.sqrt(sot.transport(res.particles, s.particles, **kw).cost))
+            else:
+                dist = sot.w2(res.particles, s.particles, **kw)
+        out.append(dist)
+    return out
+
+
 def _render_table(report: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -173,7 +206,7 @@ def _render_table(report: dict[str, Any]) -> None:
             str(row["d"]),
             _fmt_vec(row["mean"]),
             _fmt_vec(row["std"]),
-            f"{row['w2']:.5g}",
+            "-" if row["w2"] is None else f"{row['w2']:.5g}",
         )
     b = report["barycenter"]
     table.add_row(
@@ -239,9 +272,22 @@ def barycenter(
         bool, typer.Option("--json", help="Print the report as JSON instead of a table.")
     ] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace existing output files.")] = False,
+    w2: Annotated[
+        str,
+        typer.Option(
+            "--w2",
+            help="The W2 column: plan (from the barycenter's own transports, no extra cost), "
+            "debiased (debiased Sinkhorn, ~3x the barycenter per input) or none.",
+        ),
+    ] = "plan",
+    threads: Annotated[
+        int, typer.Option(help="CPU threads of torch and KeOps (Sinkhorn).", min=1)
+    ] = 1,
 ) -> None:
     """Weighted W2 barycenter of particle sets (e.g. two runs' curriculum snapshots)."""
     t0 = time.perf_counter()
+    if w2 not in W2_MODES:
+        raise UsageError(f"--w2 must be one of {', '.join(W2_MODES)}, got {w2!r}.")
     inputs, weights = split_inputs_and_weights(inputs, weights)
     if len(inputs) < 2:
         raise UsageError(f"barycenter needs at least two input files, got {len(inputs)}.")
@@ -256,8 +302,13 @@ def barycenter(
     if plot is not None:
         check_output_path_plot(plot, overwrite)
 
+    # Idle OpenMP threads sleep rather than spin (read when torch / KeOps load their
+    # runtimes, so before either is imported); see sprlcli.ot.set_threads.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     # KeOps prints its notices to stdout; keep stdout for the report (and parseable JSON).
     with contextlib.redirect_stdout(sys.stderr):
+        if backend != "exact":
+            sot.set_threads(threads)
         tb = time.perf_counter()
         res = sot.barycenter(
             [s.particles for s in sets],
@@ -270,20 +321,10 @@ def barycenter(
             scaling=scaling,
         )
         t1 = time.perf_counter()
-        dists = [
-            sot.w2(
-                res.particles,
-                s.particles,
-                x_weights=res.weights,
-                y_weights=s.weights,
-                backend=backend,
-                blur=blur,
-                scaling=scaling,
-            )
-            for s in sets
-        ]
+        dists = distances(res, sets, w2, backend, blur, scaling)
         t2 = time.perf_counter()
-    if not all(math.isfinite(x) for x in dists) or not np.all(np.isfinite(res.particles)):
+    finite = all(x is None or math.isfinite(x) for x in dists)
+    if not finite or not np.all(np.isfinite(res.particles)):
         raise ConfigError(
             "The barycenter computation produced non-finite values; try --backend exact."
         )
@@ -305,6 +346,8 @@ def barycenter(
         "converged": res.converged,
         "blur": blur,
         "scaling": scaling,
+        "w2": w2,
+        "threads": threads,
     }
     for s, wk, dist in zip(sets, w, dists, strict=True):
         mean, std = _moments(s.particles, s.weights)

@@ -92,6 +92,27 @@ def test_json_report_has_w2_moments_and_backend(two_sets, tmp_path):
     assert set(rep["seconds"]) == {"barycenter", "w2", "total"}
 
 
+def test_w2_column_plan_matches_debiased_and_can_be_dropped(tmp_path):
+    """The default W2 column costs no OT solve beyond the barycenter's; it agrees with the
+    debiased Sinkhorn divergences computed from scratch, and --w2 none leaves it out."""
+    rng = np.random.default_rng(4)
+    a, b = tmp_path / "a.npy", tmp_path / "b.npy"
+    np.save(a, rng.normal(0.0, 1.0, size=(300, 2)))
+    np.save(b, rng.normal(3.0, 1.0, size=(300, 2)))
+    reports = {}
+    for mode in ("plan", "debiased", "none"):
+        out = tmp_path / f"{mode}.npy"
+        res = run(a, b, "--out", out, "--json", "--backend", "sinkhorn", "--w2", mode)
+        assert res.exit_code == 0, res.output
+        reports[mode] = json.loads(res.stdout)
+    plan = [r["w2"] for r in reports["plan"]["inputs"]]
+    debiased = [r["w2"] for r in reports["debiased"]["inputs"]]
+    assert plan == pytest.approx(debiased, rel=0.02)
+    assert plan == pytest.approx([0.5 * np.sqrt(18.0)] * 2, rel=0.1)  # W2(N(0,I), N(3,I))/2
+    assert [r["w2"] for r in reports["none"]["inputs"]] == [None, None]
+    assert run(a, b, "--out", tmp_path / "x.npy", "--w2", "nope").exit_code == 2
+
+
 def test_train_snapshots_are_inputs_and_weights_carry_over(tmp_path):
     rng = np.random.default_rng(1)
     paths = []
