@@ -26,6 +26,12 @@ def j_wide_gates(c: np.ndarray) -> np.ndarray:
     return 10.0 / (1.0 + np.exp(-(c[:, 1] - 3.0) / 0.4))
 
 
+@pytest.fixture(autouse=True)
+def _w2_every_update(monkeypatch):
+    # The tests follow W2 to mu over every update; runs log it every CURROT.w2_every-th.
+    monkeypatch.setattr(CURROT, "w2_every", 1)
+
+
 def small(**kw) -> CURROTParams:
     return CURROTParams(n_particles=200, **kw)
 

@@ -29,6 +29,12 @@ def j_wide_gates(c: np.ndarray) -> np.ndarray:
     return 10.0 / (1.0 + np.exp(-(c[:, 1] - 2.5) / 0.4))
 
 
+@pytest.fixture(autouse=True)
+def _w2_every_update(monkeypatch):
+    # The tests follow W2 to mu over every update; runs log it every WBSPRL.w2_every-th.
+    monkeypatch.setattr(WBSPRL, "w2_every", 1)
+
+
 def small(**kw) -> WBSPRLParams:
     return WBSPRLParams(n_particles=200, n_candidates=500, **kw)
 
@@ -198,6 +204,16 @@ def test_update_log_is_json_serialisable():
     info = run(cur, j_wide_gates, 1)[0]
     json.dumps(info)
     assert {"phase", "eta", "beta", "w2_to_mu", "performance", "move", "accepted"} <= set(info)
+
+
+def test_w2_to_mu_is_logged_every_w2_every_updates_and_resumes_counting(monkeypatch):
+    monkeypatch.setattr(WBSPRL, "w2_every", 3)
+    cur = WBSPRL(small(), make_ctx(MU1, 7))
+    infos = run(cur, j_wide_gates, 4)
+    assert ["w2_to_mu" in i for i in infos] == [True, False, False, True]
+    other = WBSPRL(small(), make_ctx(MU1, 99))
+    other.load_state_dict(copy.deepcopy(cur.state_dict()))
+    assert ["w2_to_mu" in i for i in run(other, j_wide_gates, 3)] == [False, False, True]
 
 
 def test_state_round_trip_gives_the_same_next_samples_and_update():

@@ -184,8 +184,12 @@ class CURROT(ParticleCurriculum):
         j_new = predict(new)
         active = t_max > 0
         target_move = float(np.mean(t**2 * sq))
-        w2_old = ot.w2(self.particles, mu, backend=p.ot_backend, blur=p.blur, scaling=p.scaling)
-        w2_new = ot.w2(new, mu, backend=p.ot_backend, blur=p.blur, scaling=p.scaling)
+        w2: dict[str, float] = {}
+        if self.w2_due():
+            kw = {"backend": p.ot_backend, "blur": p.blur, "scaling": p.scaling}
+            w2["w2_to_mu_before"] = float(ot.w2(self.particles, mu, **kw))
+            w2["w2_to_mu"] = float(ot.w2(new, mu, **kw))
+        self.n_updates += 1
         # Mean squared move including repairs (which the trust region does not bound).
         move = float(np.mean(np.sum((new - self.particles) ** 2, axis=1)))
         self.particles = new
@@ -213,8 +217,7 @@ class CURROT(ParticleCurriculum):
             "performance": float(np.mean(j_new)),
             "min_performance_active": float(j_new[active].min()) if active.any() else None,
             "fraction_at_delta": float(np.mean(j_new >= p.delta)),
-            "w2_to_mu_before": float(w2_old),
-            "w2_to_mu": float(w2_new),
+            **w2,
             "seconds": time.perf_counter() - t0,
         }
 

@@ -9,7 +9,7 @@ particles themselves stay continuous so that small steps accumulate), estimate J
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -30,12 +30,21 @@ class ParticleCurriculum(Curriculum):
     """
 
     family = "particles"
+    # W2 to mu is only logged, and an exact solve costs what a Monge map does (15 ms at 500
+    # distinct particles, 5 % of a point-mass PPO iteration): it is computed at every
+    # ``w2_every``-th update, the first included (a test sets 1 to see it every time).
+    w2_every: ClassVar[int] = 5
 
     def __init__(self, params: PluginParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
         self.estimator = build_estimator(params.estimator, ctx)
         p0 = ctx.initial("particles").sample(params.n_particles, self.rng)
         self.particles = ctx.space.clip(np.asarray(p0, dtype=float))
+        self.n_updates = 0  # updates made so far; the subclasses count them
+
+    def w2_due(self) -> bool:
+        """Whether this update (the ``n_updates``-th, from 0) logs the exact W2 to mu."""
+        return self.n_updates % max(1, self.w2_every) == 0
 
     def sample(self, n: int) -> np.ndarray:
         # Particles stay continuous between updates (small steps accumulate); the contexts
@@ -57,9 +66,11 @@ class ParticleCurriculum(Curriculum):
         state = super().state_dict()
         state["particles"] = self.particles.copy()
         state["estimator"] = self.estimator.state_dict()
+        state["n_updates"] = self.n_updates
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
         self.particles = np.asarray(state["particles"], dtype=float).copy()
         self.estimator.load_state_dict(state["estimator"])
+        self.n_updates = int(state.get("n_updates", 0))  # checkpoints before sprl 0.1.1 lack it

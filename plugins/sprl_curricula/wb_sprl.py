@@ -386,9 +386,13 @@ class WBSPRL(ParticleCurriculum):
             move=move,
             move_constraint=p.epsilon - move,
             target_residual=float(np.mean(np.sum((t_mu - new) ** 2, axis=1))),
-            w2_to_mu=float(ot.w2(new, mu, backend=p.ot_backend, blur=p.blur, scaling=p.scaling)),
-            seconds=time.perf_counter() - t0,
         )
+        if self.w2_due():
+            info["w2_to_mu"] = float(
+                ot.w2(new, mu, backend=p.ot_backend, blur=p.blur, scaling=p.scaling)
+            )
+        self.n_updates += 1
+        info["seconds"] = time.perf_counter() - t0
         return info
 
     def state_dict(self) -> dict[str, Any]:
