@@ -1,0 +1,63 @@
+"""Evaluation rolls all target episodes out together, and that changes no result."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sprl_envs.point_mass as pm
+
+from sprlcli.evaluation import run_episodes
+
+ENV = pm.PointMassPlugin(pm.PointMassPlugin.Params())
+
+
+def gate_seeking_policy(obs: np.ndarray) -> np.ndarray:
+    """A fixed numpy controller (no float32 network, so batching cannot change its output):
+    aim at the gate while above the wall, then at the goal."""
+    x, xdot, y, ydot, gate = obs[:, 0], obs[:, 1], obs[:, 2], obs[:, 3], obs[:, 4]
+    target_x = np.where(y > 0.2, gate, 0.0)
+    target_y = np.where(y > 0.2, -0.5, -3.0)
+    return np.stack([2.0 * (target_x - x) - xdot, 2.0 * (target_y - y) - ydot], axis=1)
+
+
+def contexts(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.uniform(pm.CONTEXT_LOW, pm.CONTEXT_HIGH, size=(n, 2))
+
+
+def test_one_policy_forward_per_step_for_all_episodes():
+    calls = []
+
+    def policy(obs):
+        calls.append(len(obs))
+        return gate_seeking_policy(obs)
+
+    res = run_episodes(ENV, policy, contexts(50), seed=1)
+    assert len(calls) <= pm.HORIZON and set(calls) == {50}
+    assert len(res.returns) == 50 and res.lengths.max() <= pm.HORIZON
+
+
+def test_batched_equals_sequential_without_noise(monkeypatch):
+    """Noise-free dynamics: every episode's numbers are the same bit for bit whether the
+    50 episodes are stepped together or one at a time."""
+    monkeypatch.setattr(pm, "NOISE_STD", 0.0)
+    c = contexts(50)
+    batched = run_episodes(ENV, gate_seeking_policy, c, seed=1)
+    single = run_episodes(ENV, gate_seeking_policy, c, seed=1, max_slots=1)
+    for field in ("discounted_returns", "returns", "successes", "lengths"):
+        np.testing.assert_array_equal(getattr(batched, field), getattr(single, field))
+    assert 0 < batched.successes.sum() < 50  # both outcomes occur, so the check has teeth
+
+
+def test_batched_and_sequential_agree_in_distribution_with_noise():
+    """With the dynamics noise the two draw it in another order, so per-episode numbers
+    differ; the mean discounted return agrees within its standard error."""
+    c = contexts(200, seed=2)
+    batched = run_episodes(ENV, gate_seeking_policy, c, seed=3)
+    single = run_episodes(ENV, gate_seeking_policy, c, seed=4, max_slots=1)
+    diff = batched.discounted_returns - single.discounted_returns  # same contexts: paired
+    se = diff.std(ddof=1) / np.sqrt(len(diff))
+    assert abs(diff.mean()) <= 3 * se + 1e-9
+    assert batched.metrics()["success_rate"] == pytest.approx(
+        single.metrics()["success_rate"], abs=0.1
+    )
