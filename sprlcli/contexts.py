@@ -12,7 +12,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
+
+
+def logsumexp(a: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """scipy.special.logsumexp, imported on first use: scipy.special takes 0.2 s to import,
+    half of what ``sprl --help`` costs, and only density evaluations need it."""
+    from scipy.special import logsumexp as lse
+
+    return lse(a, axis=axis)
 
 
 @dataclass(frozen=True)
