@@ -3,6 +3,8 @@
 Run: python benchmarks/throughput.py [--steps 40960] [--repeats 2] [--n-envs N]
      [--ways a,b,c] [--sweep 16,64] [--plain-threads 1,default]
      python benchmarks/throughput.py --learning 16,32,single1 [--seeds 0,1,2] [--iterations 30]
+     python benchmarks/throughput.py --sac pick_and_place,stump_tracks [--sac-envs 1,4,8]
+     [--sac-steps 2000]
 
 Every way trains the paper's point-mass PPO (4096 env steps per update, 4 epochs, 8 minibatches
 of 512, 3 x 128 tanh for policy and value, gamma .95, GAE lambda .99, entropy coefficient 0)
@@ -33,15 +35,30 @@ run ``--repeats`` times (fresh models, same seeds; the ways interleaved, so a bu
 from other jobs hits all of them) and the best repeat is reported, as env
 steps per second of wall-clock time and per second of this process's CPU time
 (``time.process_time``), which other jobs on the machine disturb less.
+
+``--sac`` times SAC, the agent of pick-and-place and stump tracks, with the hyperparameters of
+their reproduction specs (``reproductions/<env>.yaml``), at each of ``--sac-envs``: plain SB3
+(``SAC`` on a ``DummyVecEnv`` of the plugin's gymnasium envs, a uniform context drawn at each
+reset, SB3's own Adam) against sprl (``Session.build`` of the spec's run, Random curriculum,
+``run_iteration`` per ``--sac-chunk`` steps). Both keep the spec's replay ratio (gradient
+steps per env step; SB3 counts ``train_freq`` in vectorised steps, so ``train_freq`` and
+``gradient_steps`` are rescaled for each n_envs) and start learning after
+``--sac-learning-starts`` steps (stump tracks' 10,000 would be most of a short benchmark),
+which are not timed. Reported: env steps and gradient steps per CPU second, sprl's CPU time
+per env step against SB3's (its overhead), and the CPU-hours each SAC profile of the specs
+costs at the spec's n_envs.
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
 from typing import Any
 from unittest import mock
 
@@ -50,7 +67,7 @@ import numpy as np
 import torch
 from sprl_agents.sb3 import PPOAgent, build_policy_kwargs, without_distribution_checks
 from sprl_envs.point_mass import CONTEXT_HIGH, CONTEXT_LOW, GAMMA, PointMassEnv, PointMassPlugin
-from stable_baselines3 import PPO
+from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sprlcli.api import GymBatchEnv
@@ -276,6 +293,141 @@ def best_interleaved(runs: dict[str, Callable[[], Rate]], repeats: int) -> dict[
     return {k: Rate(max(r.wall for r in rs), max(r.cpu for r in rs)) for k, rs in rates.items()}
 
 
+# --------------------------------------------------------------------------- SAC
+
+
+SAC_SPECS = ("pick_and_place", "stump_tracks")
+SPEC_DIR = Path(__file__).resolve().parent.parent / "reproductions"
+
+
+def sac_spec_runs(env_name: str, profile: str = "paper") -> list[Any]:
+    from sprlcli import specs
+
+    return specs.expand(specs.load_spec(SPEC_DIR / f"{env_name}.yaml"), profile)
+
+
+def replay_ratio(agent_params: dict[str, Any], n_envs: int) -> Fraction:
+    """Gradient steps per env step: SB3 makes ``gradient_steps`` every ``train_freq``
+    vectorised steps of ``n_envs`` env steps (SB3's defaults: 1 and 1)."""
+    tf = int(agent_params.get("train_freq", 1))
+    gs = int(agent_params.get("gradient_steps", 1))
+    return Fraction(gs, tf * n_envs)
+
+
+def sac_schedule(ratio: Fraction, n_envs: int) -> tuple[int, int]:
+    """(train_freq, gradient_steps) giving ``ratio`` with ``n_envs`` envs, smallest integers."""
+    per_vec_step = ratio * n_envs  # gradient steps per vectorised step
+    return per_vec_step.denominator, per_vec_step.numerator
+
+
+class ContextAtReset(gym.Wrapper):
+    """Plain SB3's curriculum: a uniform context of the plugin's space at every reset."""
+
+    def __init__(self, env: gym.Env, space: Any, rng: np.random.Generator) -> None:
+        super().__init__(env)
+        self.space, self.rng = space, rng
+
+    def reset(self, **kwargs):
+        c = self.space.project(self.space.uniform(1, self.rng))[0]
+        return self.env.reset(**{**kwargs, "options": {"context": c}})
+
+
+def sac_params(cfg: RunConfig, n_envs: int, learning_starts: int) -> dict[str, Any]:
+    """The spec's SAC parameters for ``n_envs`` envs at the spec's replay ratio."""
+    params = dict(cfg.agent.params)
+    ratio = replay_ratio(params, cfg.train.n_envs)
+    params["train_freq"], params["gradient_steps"] = sac_schedule(ratio, n_envs)
+    params["learning_starts"] = learning_starts
+    return params
+
+
+def run_sac_plain(cfg: RunConfig, n_envs: int, steps: int, learning_starts: int) -> Rate:
+    from sprlcli.training import build_env
+
+    plugin = build_env(cfg)
+    batch = plugin.make_batch(n_envs, SEED)
+    rng = np.random.default_rng(SEED)
+    envs = [ContextAtReset(e, plugin.context_space, rng) for e in batch.envs]
+    venv = DummyVecEnv([lambda e=e: e for e in envs])
+    venv.seed(SEED)
+    params = sac_params(cfg, n_envs, learning_starts)
+    kw = {**plugin.agent_defaults("sac"), **params, "gamma": params.get("gamma", plugin.gamma)}
+    kw["policy_kwargs"] = {
+        k: v for k, v in build_policy_kwargs(kw["policy_kwargs"]).items() if k != "optimizer_kwargs"
+    }
+    model = SAC("MlpPolicy", venv, seed=SEED, device="cpu", verbose=0, **kw)
+    model.learn(total_timesteps=learning_starts + 2 * n_envs)  # untimed: fill, first steps
+    try:
+        return timed(lambda: model.learn(total_timesteps=steps, reset_num_timesteps=False), steps)
+    finally:
+        venv.close()
+
+
+def run_sac_sprl(cfg: RunConfig, n_envs: int, steps: int, learning_starts: int, chunk: int) -> Rate:
+    data = cfg.model_dump()
+    data["agent"]["params"] = sac_params(cfg, n_envs, learning_starts)
+    warm = math.ceil((learning_starts + 2 * n_envs) / chunk) * chunk
+    chunks = max(1, steps // chunk)
+    data["train"].update(
+        n_envs=n_envs,
+        steps_per_iteration=chunk,
+        iterations=warm // chunk + chunks + 1,  # the last (evaluating) one never runs
+        eval_every=0,
+        n_offset=0,
+    )
+    session = Session.build(resolve(RunConfig.model_validate(data), "benchmark"))
+    try:
+        for _ in range(warm // chunk):
+            session.run_iteration()
+
+        def go() -> None:
+            for _ in range(chunks):
+                session.run_iteration()
+
+        return timed(go, chunks * chunk)
+    finally:
+        session.vec.close()
+
+
+def sac_benchmark(
+    names: list[str], env_counts: list[int], steps: int, learning_starts: int, chunk: int
+) -> None:
+    for name in names:
+        runs = sac_spec_runs(name)
+        cfg = next(r.config for r in runs if r.curriculum == "random")
+        ratio = replay_ratio(cfg.agent.params, cfg.train.n_envs)
+        print(
+            f"\n## SAC on {name} ({steps} timed env steps per way, replay ratio {ratio} "
+            f"gradient steps per env step, learning_starts {learning_starts})"
+        )
+        print(
+            f"{'n_envs':>6} {'way':<6}{'env steps/CPU s':>17}{'grad steps/CPU s':>18}"
+            f"{'env steps/wall s':>18}{'sprl CPU / SB3 CPU':>20}"
+        )
+        measured: dict[int, Rate] = {}
+        for k in env_counts:
+            plain = run_sac_plain(cfg, k, steps, learning_starts)
+            sprl = run_sac_sprl(cfg, k, steps, learning_starts, chunk)
+            measured[k] = sprl
+            for way, r in (("SB3", plain), ("sprl", sprl)):
+                over = f"{plain.cpu / sprl.cpu:.3f}" if way == "sprl" else ""
+                print(
+                    f"{k:>6} {way:<6}{r.cpu:>17,.0f}{float(r.cpu * ratio):>18,.1f}"
+                    f"{r.wall:>18,.0f}{over:>20}",
+                    flush=True,
+                )
+        at = measured.get(cfg.train.n_envs) or measured[max(measured)]
+        for profile in ("paper", "quick"):
+            prof_runs = sac_spec_runs(name, profile)
+            total = sum(
+                r.config.train.iterations * r.config.train.steps_per_iteration for r in prof_runs
+            )
+            print(
+                f"{name} '{profile}': {len(prof_runs)} runs, {total / 1e6:,.1f}M env steps: "
+                f"{total / at.cpu / 3600:,.0f} CPU-hours at {at.cpu:,.0f} env steps / CPU s"
+            )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--steps", type=int, default=10 * STEPS_PER_UPDATE)
@@ -296,8 +448,19 @@ def main() -> None:
     )
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--iterations", type=int, default=15)
+    ap.add_argument("--sac", default="", help=f"comma list of {', '.join(SAC_SPECS)}")
+    ap.add_argument("--sac-envs", default="1,4,8")
+    ap.add_argument("--sac-steps", type=int, default=2000, help="timed env steps per way")
+    ap.add_argument("--sac-learning-starts", type=int, default=1000)
+    ap.add_argument("--sac-chunk", type=int, default=1000, help="sprl: steps per iteration")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.sac:
+        envs = [int(x) for x in args.sac_envs.split(",")]
+        sac_benchmark(
+            args.sac.split(","), envs, args.sac_steps, args.sac_learning_starts, args.sac_chunk
+        )
+        return
     if args.learning:
         seeds = [int(x) for x in args.seeds.split(",")]
         learning(args.learning.split(","), seeds, args.iterations)
