@@ -328,3 +328,35 @@ def test_sampled_kl_to_a_box_uniform_is_finite_and_penalises_mass_outside_the_bo
     exact = np.log(18.0**2) - (1 + np.log(2 * np.pi * 9.0))
     assert centre == pytest.approx(exact, abs=0.05)
     assert np.isfinite(corner) and corner > centre + 1.0
+
+
+@pytest.mark.parametrize("target", ["gaussian", "atoms", "mixture"])
+def test_numpy_values_and_gradients_equal_torch_autograd(target):
+    """UpdateProblem's closed-form gradients against autograd of the torch formulas."""
+    from sprl_curricula.g_sprl import gaussian_log_prob, kl_to_target_fn
+
+    rng = np.random.default_rng(0)
+    mean, chol = np.array([0.3, 4.25]), np.array([[2.0, 0.0], [0.4, 1.875]])
+    c = rng.normal(mean, [2.0, 1.8], size=(40, 2))
+    v = rng.uniform(0.0, 8.0, 40)
+    if target == "gaussian":
+        fn = kl_to_target_fn(Gaussian([1.0, 2.0], [[0.3, 0.1], [0.1, 0.2]]), None)
+    else:
+        mu = AtomBalls(MU2, 0.01) if target == "atoms" else MU1
+        fn = SampledKL(mu, mean, chol, 1000, rng, SPACE.low, SPACE.high)
+    problem = UpdateProblem(c, v, mean, chol, fn, False)
+    ct, m_old, l_old = (torch.as_tensor(a) for a in (c, mean, chol))
+    for _ in range(4):
+        x = pack(mean, chol) + 0.3 * rng.standard_normal(5)
+        xt = torch.tensor(x, requires_grad=True)
+        m, ell = unpack(xt, 2)
+        lp_ratio = gaussian_log_prob(ct, m, ell) - gaussian_log_prob(ct, m_old, l_old)
+        outs = {
+            "perf": (torch.softmax(lp_ratio, 0) * torch.as_tensor(v)).sum(),
+            "kl_old": gaussian_kl(m_old, l_old, m, ell),
+            "kl_target": fn(m, ell),
+        }
+        for name, out in outs.items():
+            (g,) = torch.autograd.grad(out, xt, retain_graph=True)
+            assert problem.value(name, x) == pytest.approx(float(out.detach()), rel=1e-11)
+            np.testing.assert_allclose(problem.gradient(name, x), g.numpy(), rtol=1e-9, atol=1e-11)

@@ -9,7 +9,9 @@ parameters x = [mean, log of the Cholesky diagonal, Cholesky off-diagonal]:
 
 where J(x) = sum_i w_i v_i / sum_i w_i, w_i = p_x(c_i) / p_old(c_i), is the self-normalised
 importance-weighted performance over the update's episodes (v_i from the performance
-estimator). scipy's trust-constr solves it with torch gradients. While KL(p || mu) >
+estimator). scipy's trust-constr solves it with closed-form gradients in numpy (the torch
+functions below compute the same quantities with autograd: tests check the gradients against
+them, and a torch call costs ~20x a numpy one at this size). While KL(p || mu) >
 kl_threshold the Cholesky diagonal is bounded below by std_lower_bound, which keeps the
 distribution from collapsing onto a very narrow mu too early.
 """
@@ -17,12 +19,14 @@ distribution from collapsing onto a very narrow mu too early.
 from __future__ import annotations
 
 import contextlib
+import functools
 import warnings
 from typing import Any, ClassVar
 
 import numpy as np
 import torch
 from pydantic import Field
+from scipy.linalg.lapack import dtrtri
 from scipy.optimize import BFGS, Bounds, NonlinearConstraint, minimize
 from scipy.special import gammaln
 from threadpoolctl import threadpool_limits
@@ -113,6 +117,96 @@ def gaussian_kl(
     return 0.5 * ((m**2).sum() + (z**2).sum() - m0.numel() + logdet)
 
 
+# --------------------------------------------------------------------------- the same in numpy
+#
+# Values and gradients with respect to x = [mean, log diag(L), L below the diagonal] in closed
+# form. Every gradient is a weighted sum over points c_i of d log N(c_i | m, L L^T), so one
+# helper (log_prob_grad) carries them all; the formulas mirror the torch functions above
+# operation by operation, so the values agree to round-off.
+
+
+@functools.cache
+def _below_diagonal(d: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.tril_indices(d, -1)
+
+
+def unpack_np(x: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, L) from x, as :func:`unpack` does in torch."""
+    x = np.asarray(x, dtype=np.float64)
+    chol = np.diag(np.exp(x[d : 2 * d]))
+    if d > 1:
+        chol[_below_diagonal(d)] = x[2 * d :]
+    return x[:d].copy(), chol
+
+
+def tri_inv(chol: np.ndarray) -> np.ndarray:
+    """L^-1 of a lower-triangular L (LAPACK's dtrtri: scipy's solve_triangular checks its
+    inputs on every call, which at d = 2 costs more than the solve)."""
+    inv, info = dtrtri(chol, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"singular Cholesky factor (dtrtri info {info})")
+    return inv
+
+
+def log_prob_np(
+    c: np.ndarray, mean: np.ndarray, chol: np.ndarray, linv: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """log N(c_i | mean, L L^T) and z_i = L^-1 (c_i - mean) (columns of the second array)."""
+    z = linv @ (c - mean).T
+    logdet = 2.0 * np.log(np.diagonal(chol)).sum()
+    return -0.5 * ((z**2).sum(0) + logdet + mean.size * LOG_2PI), z
+
+
+def log_prob_grad(
+    z: np.ndarray, g: np.ndarray, chol: np.ndarray, linv: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient of sum_i g_i log N(c_i | m, L L^T) in m and in L.
+
+    d/dm = L^-T z_i; d/dL = L^-T z_i z_i^T - diag(1 / L_kk). Only the lower triangle of the
+    L gradient means anything (L's upper entries are not parameters); :func:`x_gradient`
+    reads only that.
+    """
+    g_mean = linv.T @ (z @ g)
+    g_chol = linv.T @ ((z * g) @ z.T) - np.diag(g.sum() / np.diagonal(chol))
+    return g_mean, g_chol
+
+
+def kl_np(
+    m0: np.ndarray, l0: np.ndarray, m1: np.ndarray, l1: np.ndarray, l1inv: np.ndarray
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """KL(N(m0, L0 L0^T) || N(m1, L1 L1^T)) and its gradients in m0, L0, m1, L1.
+
+    With M = L1^-1 L0 and z = L1^-1 (m1 - m0): KL = (|M|^2 + |z|^2 - d) / 2 + log det L1 -
+    log det L0, so d/dm1 = L1^-T z = -d/dm0, d/dL0 = L1^-T M - diag(1 / L0_kk) and
+    d/dL1 = -L1^-T (M M^T + z z^T) + diag(1 / L1_kk).
+    """
+    m = l1inv @ l0
+    z = l1inv @ (m1 - m0)[:, None]
+    logdet = 2.0 * (np.log(np.diagonal(l1)).sum() - np.log(np.diagonal(l0)).sum())
+    value = 0.5 * ((m**2).sum() + (z**2).sum() - m0.size + logdet)
+    g_m1 = (l1inv.T @ z)[:, 0]
+    # (lower triangles meaningful only, as in log_prob_grad)
+    g_l0 = l1inv.T @ m - np.diag(1.0 / np.diagonal(l0))
+    g_l1 = -l1inv.T @ (m @ m.T + z @ z.T) + np.diag(1.0 / np.diagonal(l1))
+    return float(value), -g_m1, g_l0, g_m1, g_l1
+
+
+def x_gradient(g_mean: np.ndarray, g_chol: np.ndarray, chol: np.ndarray) -> np.ndarray:
+    """The gradient in x = [mean, log diag(L), L below the diagonal] (chain rule of unpack)."""
+    below = g_chol[_below_diagonal(g_mean.size)]
+    return np.concatenate([g_mean, np.diagonal(g_chol) * np.diagonal(chol), below])
+
+
+def _softmax(u: np.ndarray) -> np.ndarray:
+    e = np.exp(u - u.max())
+    return e / e.sum()
+
+
+def _logsumexp(u: np.ndarray) -> float:
+    top = u.max()
+    return float(top + np.log(np.exp(u - top).sum()))
+
+
 def ball_log_volume(d: int, radius: float) -> float:
     """log vol of a d-dimensional Euclidean ball of radius r: pi^(d/2) r^d / Gamma(d/2 + 1)."""
     return 0.5 * d * float(np.log(np.pi)) + d * float(np.log(radius)) - float(gammaln(0.5 * d + 1))
@@ -201,12 +295,16 @@ class SampledKL:
             lp_mu = mu.log_prob(s)
         inside = np.all((s >= low) & (s <= high), axis=1) & np.isfinite(lp_mu)
         self.n_total = len(s)
+        log_mu = np.where(inside, lp_mu, 0.0)
+        log_proposal = np.logaddexp(lp_old, np.where(inside, lp_mu, -np.inf)) - np.log(2)
         self.samples = torch.as_tensor(s)
         self.inside = torch.as_tensor(inside)
-        self.log_mu = torch.as_tensor(np.where(inside, lp_mu, 0.0))
-        self.log_proposal = torch.as_tensor(
-            np.logaddexp(lp_old, np.where(inside, lp_mu, -np.inf)) - np.log(2)
-        )
+        self.log_mu = torch.as_tensor(log_mu)
+        self.log_proposal = torch.as_tensor(log_proposal)
+        # The samples inside the box (only they carry weight), for the numpy path.
+        self._s_in = s[inside]
+        self._log_mu_in = log_mu[inside]
+        self._log_proposal_in = log_proposal[inside]
 
     def __call__(self, mean: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
         lp = gaussian_log_prob(self.samples, mean, chol)
@@ -215,24 +313,59 @@ class SampledKL:
         w = torch.softmax(log_w, dim=0)
         return (w * (lp[self.inside] - self.log_mu[self.inside])).sum() - log_z
 
+    def value_and_grad(
+        self, mean: np.ndarray, chol: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """The KL and its gradients in mean and L, in numpy.
 
-def kl_to_target_fn(target: Distribution, sampled: SampledKL | None):
-    """A torch function (mean, L) -> KL(N(mean, L L^T) || mu): closed form for a Gaussian mu."""
+        With q_i = log p_x(s_i) - log mu(s_i) and w the self-normalised weights, the estimate
+        is sum_i w_i q_i - log Z_x and d/d log p_x(s_i) = w_i (q_i - sum_j w_j q_j).
+        """
+        linv = tri_inv(chol)
+        lp, z = log_prob_np(self._s_in, mean, chol, linv)
+        log_w = lp - self._log_proposal_in
+        log_z = _logsumexp(log_w) - float(np.log(self.n_total))
+        w = _softmax(log_w)
+        q = lp - self._log_mu_in
+        value = float((w * q).sum()) - log_z
+        g_mean, g_chol = log_prob_grad(z, w * (q - (w * q).sum()), chol, linv)
+        return value, g_mean, g_chol
+
+
+class GaussianKL:
+    """KL(N(mean, L L^T) || mu) in closed form for a Gaussian mu (torch and numpy)."""
+
+    def __init__(self, target: Gaussian) -> None:
+        self.m_mu = np.asarray(target.mean, dtype=np.float64)
+        self.l_mu = np.asarray(target.chol, dtype=np.float64)
+        self.l_mu_inv = tri_inv(self.l_mu)
+        self._m_mu_t, self._l_mu_t = torch.as_tensor(self.m_mu), torch.as_tensor(self.l_mu)
+
+    def __call__(self, mean: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
+        return gaussian_kl(mean, chol, self._m_mu_t, self._l_mu_t)
+
+    def value_and_grad(
+        self, mean: np.ndarray, chol: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        value, g_mean, g_chol, _, _ = kl_np(mean, chol, self.m_mu, self.l_mu, self.l_mu_inv)
+        return value, g_mean, g_chol
+
+
+def kl_to_target_fn(target: Distribution, sampled: SampledKL | None) -> GaussianKL | SampledKL:
+    """(mean, L) -> KL(N(mean, L L^T) || mu), callable on torch tensors and with a numpy
+    ``value_and_grad``: closed form for a Gaussian mu, else the sampled estimate."""
     if isinstance(target, Gaussian):
-        m_mu = torch.as_tensor(target.mean)
-        l_mu = torch.as_tensor(target.chol)
-        return lambda m, chol: gaussian_kl(m, chol, m_mu, l_mu)
+        return GaussianKL(target)
     assert sampled is not None
     return sampled
 
 
 class UpdateProblem:
-    """Objective and constraints of one G-SPRL update as numpy functions with torch gradients.
+    """Objective and constraints of one G-SPRL update as numpy functions with gradients.
 
-    Every quantity at a point x is computed once and cached, since trust-constr asks for the
-    objective and each constraint (and their Jacobians) separately at the same x. Gradients are
-    computed on demand (one backward pass each): at trial points that the trust region rejects
-    only values are needed.
+    Every quantity at a point x is computed once, with its gradient (closed form, cheap next
+    to trust-constr's own work), and cached, since trust-constr asks for the objective and each
+    constraint (and their Jacobians) separately at the same x.
     """
 
     def __init__(
@@ -245,45 +378,45 @@ class UpdateProblem:
         maximise_j: bool,
     ) -> None:
         self.d = mean_old.size
-        self.c = torch.as_tensor(contexts, dtype=torch.float64)
-        self.v = torch.as_tensor(values, dtype=torch.float64)
-        self.m_old = torch.as_tensor(mean_old, dtype=torch.float64)
-        self.l_old = torch.as_tensor(chol_old, dtype=torch.float64)
-        self.lp_old = gaussian_log_prob(self.c, self.m_old, self.l_old)
+        self.c = np.asarray(contexts, dtype=np.float64)
+        self.v = np.asarray(values, dtype=np.float64)
+        self.m_old = np.asarray(mean_old, dtype=np.float64)
+        self.l_old = np.asarray(chol_old, dtype=np.float64)
+        self.lp_old, _ = log_prob_np(self.c, self.m_old, self.l_old, tri_inv(self.l_old))
         self.kl_to_target = kl_to_target
         self.maximise_j = maximise_j
         self._key: bytes | None = None
-        self._xt: torch.Tensor | None = None
-        self._outs: dict[str, torch.Tensor] = {}
+        self._values: dict[str, float] = {}
         self._grads: dict[str, np.ndarray] = {}
 
     def _forward(self, x: np.ndarray) -> None:
         key = np.asarray(x, dtype=float).tobytes()
         if key == self._key:
             return
-        xt = torch.tensor(x, dtype=torch.float64, requires_grad=True)
-        mean, chol = unpack(xt, self.d)
-        lp = gaussian_log_prob(self.c, mean, chol)
-        outs = {
-            # Self-normalised: the episodes come from the box-truncated p_old and the candidate
-            # is played truncated too, so the plain ratio p_x / p_old is off by Z_x / Z_old.
-            "perf": (torch.softmax(lp - self.lp_old, dim=0) * self.v).sum(),
-            "kl_old": gaussian_kl(self.m_old, self.l_old, mean, chol),
-        }
+        mean, chol = unpack_np(x, self.d)
+        linv = tri_inv(chol)
+        lp, z = log_prob_np(self.c, mean, chol, linv)
+        # Self-normalised: the episodes come from the box-truncated p_old and the candidate
+        # is played truncated too, so the plain ratio p_x / p_old is off by Z_x / Z_old.
+        w = _softmax(lp - self.lp_old)
+        perf = float((w * self.v).sum())
+        g_perf = x_gradient(*log_prob_grad(z, w * (self.v - perf), chol, linv), chol)
+        kl_old, _, _, g_m, g_l = kl_np(self.m_old, self.l_old, mean, chol, linv)
+        values = {"perf": perf, "kl_old": kl_old}
+        grads = {"perf": g_perf, "kl_old": x_gradient(g_m, g_l, chol)}
         if not self.maximise_j:
-            outs["kl_target"] = self.kl_to_target(mean, chol)
-        self._key, self._xt, self._outs, self._grads = key, xt, outs, {}
+            kl_t, g_m, g_l = self.kl_to_target.value_and_grad(mean, chol)
+            values["kl_target"] = kl_t
+            grads["kl_target"] = x_gradient(g_m, g_l, chol)
+        self._key, self._values, self._grads = key, values, grads
 
     def value(self, name: str, x: np.ndarray) -> float:
         self._forward(x)
-        return float(self._outs[name].detach())
+        return self._values[name]
 
     def gradient(self, name: str, x: np.ndarray) -> np.ndarray:
         self._forward(x)
-        if name not in self._grads:
-            (g,) = torch.autograd.grad(self._outs[name], self._xt, retain_graph=True)
-            self._grads[name] = g.numpy().copy()
-        return self._grads[name]
+        return self._grads[name].copy()
 
     def grad(self, name: str, x: np.ndarray) -> np.ndarray:
         """The gradient as a (1, n) Jacobian row, as NonlinearConstraint wants it."""
@@ -471,8 +604,7 @@ class GSPRL(Curriculum):
     def kl_to_target(self) -> float:
         """KL(p || mu) of the current distribution (sample-based ones from a fixed seed)."""
         fn = self._kl_fn(np.random.default_rng(SNAPSHOT_SEED))
-        with torch.no_grad():
-            return float(fn(torch.as_tensor(self.mean), torch.as_tensor(self.chol)))
+        return fn.value_and_grad(self.mean, self.chol)[0]
 
     # -- loop hooks
 
@@ -512,9 +644,7 @@ class GSPRL(Curriculum):
         x, log = solve_update(problem, x_old, p.epsilon, p.delta, bounds, p.gtol, p.xtol, p.maxiter)
         kl_step = problem.value("kl_old", x)
         perf_new = problem.value("perf", x)
-        with torch.no_grad():
-            m, chol = unpack(torch.as_tensor(x), self.mean.size)
-        self.mean, self.chol = m.numpy().copy(), chol.numpy().copy()
+        self.mean, self.chol = unpack_np(x, self.mean.size)
         self.n_updates += 1
         return {
             "phase": "maximise_performance" if maximise_j else "interpolate",
