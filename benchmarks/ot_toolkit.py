@@ -1,6 +1,10 @@
 """Benchmark of the OT toolkit (sprlcli.ot): Monge-map latency and barycenter scaling.
 
-Run: /work/venv/bin/python benchmarks/ot_toolkit.py [--sizes 1000 10000] [--threads 2] [--quick]
+Run: python benchmarks/ot_toolkit.py [--sizes 1000 10000] [--threads 2] [--quick]
+
+Rerun it whenever ``sprlcli/ot.py`` changes; its output starts with the commit it measured.
+``--threads`` sets torch's and KeOps' thread counts (:func:`sprlcli.ot.set_threads`); set
+``OMP_WAIT_POLICY`` in the environment to compare spinning and sleeping OpenMP threads.
 
 1. One Monge map at 500 particles in 2-D (the size WB-SPRL / CURROT use every iteration),
    per backend, median of repeats (target: at most 0.05 s).
@@ -59,10 +63,9 @@ def quantile_error(z: np.ndarray, sets: list[np.ndarray], w: np.ndarray) -> floa
 
 def run_case(n: int, backend: str, threads: int) -> dict:
     """One barycenter, in this process (called in a child by main)."""
-    import torch
-
-    torch.set_num_threads(threads)
     from sprlcli import ot as sot
+
+    sot.set_threads(threads)  # torch's pool and KeOps' (the system libgomp)
 
     a, b = make_sets(n)
     w = np.array([0.3, 0.7])
@@ -81,21 +84,21 @@ def run_case(n: int, backend: str, threads: int) -> dict:
     # timing: a small barycenter first.
     small_a, small_b = make_sets(200, seed=1)
     sot.barycenter([small_a, small_b], w, backend=chosen)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     res = sot.barycenter([a, b], w, backend=chosen)
     seconds = time.perf_counter() - start
     return {
         "seconds": seconds,
+        "cpu_seconds": time.process_time() - cpu,
         "backend": res.backend,
         "error": quantile_error(res.particles, [a, b], w),
     }
 
 
 def monge_latency(repeats: int, threads: int) -> list[tuple[str, float]]:
-    import torch
-
-    torch.set_num_threads(threads)
     from sprlcli import ot as sot
+
+    sot.set_threads(threads)
 
     rng = np.random.default_rng(0)
     x, y = rng.normal(size=(500, 2)), rng.normal(size=(500, 2)) * [1.0, 0.5] + 1.0
@@ -131,6 +134,20 @@ def spawn(n: int, backend: str, threads: int, limit: float) -> dict:
     return json.loads(lines[-1])
 
 
+def commit() -> str:
+    """The measured checkout (the table records it: rerun when sprlcli/ot.py changes)."""
+    try:
+        out = subprocess.run(
+            ["git", "-C", _HERE, "describe", "--always", "--dirty"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return out.stdout.strip()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000])
@@ -147,7 +164,10 @@ def main() -> None:
         child_main(int(args.child[0]), args.child[1], args.threads)
         return
 
-    print(f"load average at start: {os.getloadavg()}; torch threads: {args.threads}")
+    print(
+        f"commit {commit()}; load average at start: {os.getloadavg()}; torch and KeOps "
+        f"threads: {args.threads}; OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}"
+    )
     if args.largest:
         largest(args)
         return
@@ -156,13 +176,16 @@ def main() -> None:
         print(f"  {name:22s} {sec:8.4f} s")
 
     print("\n## Barycenter of two 2-D sets (w = 0.3, 0.7)")
-    print(f"  {'n':>7s}  {'backend':22s} {'time s':>9s} {'peak RSS MiB':>13s} {'err/spread':>11s}")
+    print(
+        f"  {'n':>7s}  {'backend':22s} {'time s':>9s} {'CPU s':>7s} {'peak RSS MiB':>13s} "
+        f"{'err/spread':>11s}"
+    )
     for n in args.sizes:
         for backend in args.backends:
             r = spawn(n, backend, args.threads, args.limit)
             if "seconds" in r:
                 print(
-                    f"  {n:7d}  {r['backend']:22s} {r['seconds']:9.2f} "
+                    f"  {n:7d}  {r['backend']:22s} {r['seconds']:9.2f} {r['cpu_seconds']:7.2f} "
                     f"{r['peak_rss_mib']:13.0f} {r['error']:11.2e}",
                     flush=True,
                 )
