@@ -30,7 +30,9 @@ each part to 200 iterations (per-iteration parts x 200 / N, start-up once) and s
 Each run's numbers are saved as ``DIR/<curriculum>.json`` (``--results``), so a long
 measurement can be split into several invocations (e.g. to keep a pause of other jobs
 short) and ``--report`` prints the table of everything saved. Runs from an older checkout
-without ``eval_s`` / ``checkpoint_s`` columns are split as far as their columns allow.
+(``PYTHONPATH=OLD:OLD/plugins``, started outside this checkout so that it is not first on the
+path, ``--label``) without ``eval_s`` / ``checkpoint_s`` columns are split as far as their
+columns allow: evaluation then counts as curriculum time, checkpoints as start-up.
 """
 
 from __future__ import annotations
@@ -251,6 +253,12 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2, help="parallel runs of the projection")
     ap.add_argument("--results", type=Path, default=Path(tempfile.gettempdir()) / "sprl_run_cost")
     ap.add_argument("--report", action="store_true", help="only print the saved results")
+    ap.add_argument(
+        "--label",
+        default=None,
+        help="what to record as the commit (default: git describe of this checkout); e.g. "
+        "when PYTHONPATH points the runs at another tree",
+    )
     args = ap.parse_args()
     args.results.mkdir(parents=True, exist_ok=True)
     names = [c.strip() for c in args.curricula.split(",") if c.strip()]
@@ -267,7 +275,7 @@ def main() -> None:
                 "load_before": load,
                 "load_after": os.getloadavg(),
                 "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-                "commit": commit(),
+                "commit": args.label or commit(),
                 "machine": machine(),
             }
             (args.results / f"{name}.json").write_text(json.dumps(record, indent=1))
