@@ -215,11 +215,12 @@ def table(records: list[dict[str, Any]], jobs: int) -> str:
         "| checkpoint s | start-up s | run / learn | median upd / learn | ckpt MiB |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    total = 0.0
+    total = total_cpu = 0.0
     for r in records:
         p = r["parts"]
         e = extrapolate(p) if p["iterations"] != PAPER_ITERATIONS else p
         total += e["wall_s"]
+        total_cpu += e["cpu_s"]
         ratio = e["wall_s"] / e["learn_s"]
         upd = p["median_curriculum_s"] / p["median_learn_s"]
         its = str(p["iterations"])
@@ -234,12 +235,15 @@ def table(records: list[dict[str, Any]], jobs: int) -> str:
             f"| {upd:.2f}{ok_upd} | {_fmt(p['checkpoint_mib'], '.2f')} |"
         )
     n = len(records)
-    projected = total / max(1, n) * len(CURRICULA) * PAPER_RUNS_PER_CURRICULUM / jobs
+    runs = len(CURRICULA) * PAPER_RUNS_PER_CURRICULUM
+    projected = total / max(1, n) * runs / jobs
+    projected_cpu = total_cpu / max(1, n) * runs / jobs
     lines.append("")
     lines.append(
         f"Projected point-mass paper profile ({len(CURRICULA)} curricula x 2 targets x 10 "
-        f"seeds at {jobs} jobs, from the mean of these {n} runs): "
-        f"{projected / 3600:.2f} h wall."
+        f"seeds at {jobs} jobs on {jobs} cores, from the mean of these {n} runs): "
+        f"{projected / 3600:.2f} h from their wall times, {projected_cpu / 3600:.2f} h from "
+        "their CPU times (what the runs need when nothing else loads the cores)."
     )
     lines.append("(x: misses the goal, run / learn <= 1.3 or median update / learn <= 0.25.)")
     return "\n".join(lines)
