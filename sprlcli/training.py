@@ -250,6 +250,7 @@ class Session:
             row.update({f"cur_{k}": v for k, v in info.items() if _is_scalar(v)})
             self.curriculum_phase = str(info.get("phase", "update"))
         last = self.iteration == t.iterations
+        eval_s = 0.0
         if last or (t.eval_every and self.iteration % t.eval_every == 0):
             emit("phase", {"phase": PHASE_EVAL})
             e0 = time.perf_counter()
