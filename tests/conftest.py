@@ -1,32 +1,15 @@
-"""Shared test helpers: run the real CLI in a subprocess (as a user would)."""
+"""Shared test fixtures: run the real CLI in a subprocess (as a user would)."""
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from cli_runner import run_sprl
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def run_sprl(
-    *args: str, cwd: Path | None = None, timeout: float = 600, **kw
-) -> subprocess.CompletedProcess:
-    env = dict(os.environ)
-    env.pop("SPRL_DEBUG", None)
-    env.setdefault("OMP_NUM_THREADS", "1")
-    return subprocess.run(
-        [sys.executable, "-m", "sprlcli", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env,
-        **kw,
-    )
 
 
 @pytest.fixture

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import run_sprl
+from cli_runner import run_sprl
 
 TINY = ["--env", "point_mass", "--steps-per-iteration", "512", "--n-envs", "4"]
 TINY += ["--set", "train.eval_episodes=4"]
