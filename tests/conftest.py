@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,12 @@ import pytest
 from cli_runner import run_sprl
 
 REPO = Path(__file__).resolve().parents[1]
+
+# A suite started as a background job of a non-interactive shell (`bash .ci/run &`, nohup) inherits
+# SIGINT ignored, and so would every sprl it starts: the Ctrl-C tests need it delivered, as on a
+# terminal. A handler (unlike SIG_IGN) is not inherited through exec, so children get the default.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture
