@@ -19,11 +19,14 @@ import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 if TYPE_CHECKING:
+    from matplotlib.typing import RcKeyType
+
+    from sprlcli.api import EnvPlugin
     from sprlcli.report import Experiment, RunRecord
 
 # Colour-blind-safe (Okabe-Ito and Tol) colours, one per bundled curriculum. The self-paced
@@ -54,7 +57,7 @@ METRIC_LABELS = {
 }
 # Metrics that are shares of episodes or tasks: their axis runs from 0 to 1.
 UNIT_INTERVAL = ("success_rate", "mastered")
-FONT = {
+FONT: dict[RcKeyType, Any] = {
     "font.size": 11,
     "axes.titlesize": 11,
     "axes.labelsize": 11,
@@ -243,7 +246,8 @@ def _env_for(exp: Experiment, target: str | None) -> Any:
     from sprlcli.config import deep_merge
 
     try:
-        cls = registry.load("envs", exp.spec.env.name)
+        # registry.load checks the contract, typed `-> type` (the cast goes once it is per kind)
+        cls = cast("type[EnvPlugin]", registry.load("envs", exp.spec.env.name))
         params = dict(exp.spec.env.params)
         if target is not None:
             params = deep_merge(params, exp.spec.target(target).env_params)

@@ -305,10 +305,13 @@ def _sinkhorn(
     geom_backend = sub.split("/")[1].split("@")[0]
     # Translation leaves the map equivariant; centring keeps float32 precise far from 0.
     shift = 0.5 * (a @ x + b @ y)
-    kw = {"dtype": torch.float32, "device": device}
-    xt = torch.tensor(x - shift, **kw).contiguous().requires_grad_(True)
-    yt = torch.tensor(y - shift, **kw).contiguous()
-    at, bt = torch.tensor(a, **kw), torch.tensor(b, **kw)
+
+    def as_tensor(v: np.ndarray) -> torch.Tensor:
+        return torch.tensor(v, dtype=torch.float32, device=device)
+
+    xt = as_tensor(x - shift).contiguous().requires_grad_(True)
+    yt = as_tensor(y - shift).contiguous()
+    at, bt = as_tensor(a), as_tensor(b)
     extra = {}
     if geom_backend == "multiscale":
         extra["cluster_scale"] = multiscale_cluster_scale(x, y)
@@ -317,8 +320,8 @@ def _sinkhorn(
     )
     with contextlib.redirect_stdout(sys.stderr):  # KeOps' compiler messages, on first use
         loss = loss_fn(at, xt, bt, yt)
-    (grad,) = torch.autograd.grad(loss, [xt])
-    grad = grad.detach().cpu().numpy().astype(np.float64)
+    (grad_t,) = torch.autograd.grad(loss, [xt])
+    grad = grad_t.detach().cpu().numpy().astype(np.float64)
     has_mass = a > _MIN_MASS
     mapped = x.copy()
     mapped[has_mass] -= grad[has_mass] / a[has_mass, None]
@@ -537,7 +540,7 @@ def barycenter(
         if rng is None:
             raise ValueError("a barycenter with a chosen size n needs an rng (np.random.Generator)")
         src, pm = xs[ref], masses[ref]
-        replace = n > np.count_nonzero(pm)
+        replace = bool(n > np.count_nonzero(pm))
         z = src[rng.choice(len(src), size=n, replace=replace, p=pm)].copy()
         if replace:
             # Identical particles get identical images forever; a tiny jitter lets them split.
@@ -608,8 +611,9 @@ def barycenter_distances(
     out: list[float | None] = [None] * len(costs)
     if mccann:
         other = 1 - ref
-        if costs[other] is not None:
-            dist = float(np.sqrt(max(costs[other], 0.0)))
+        cost_other = costs[other]
+        if cost_other is not None:
+            dist = float(np.sqrt(max(cost_other, 0.0)))
             out[ref] = float(weights[other]) * dist
             out[other] = float(weights[ref]) * dist
         return out

@@ -26,6 +26,7 @@ from rich.progress import (
     BarColumn,
     Progress,
     ProgressColumn,
+    TaskID,
     TextColumn,
     TimeElapsedColumn,
 )
@@ -193,7 +194,7 @@ class TrainProgress:
             console=console,
             disable=not enabled,
         )
-        self.task = None
+        self.task: TaskID | None = None
 
     def __enter__(self) -> TrainProgress:
         self.progress.__enter__()
@@ -216,7 +217,7 @@ class TrainProgress:
                 it=f"{data['iteration']}/{self.iterations}",
                 info="J -",
             )
-        elif self.task is None:
+        elif self.task is None or self.eta is None:  # set together by "start"
             return
         elif kind == "steps":
             self.eta.add_steps(data["n"])

@@ -19,7 +19,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import torch
@@ -27,7 +27,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sprlcli import registry
 from sprlcli.api import (
+    Agent,
     AgentContext,
+    Curriculum,
     CurriculumContext,
     EnvPlugin,
 )
@@ -38,6 +40,7 @@ from sprlcli.runs import RunDir, save_snapshot_npz
 from sprlcli.vecenv import CurriculumVecEnv
 
 Progress = Callable[[str, dict[str, Any]], None]
+T = TypeVar("T")
 # What the loop is doing, as 'phase' events report it.
 PHASE_LEARN = "learning"
 PHASE_UPDATE = "updating curriculum"
@@ -70,8 +73,17 @@ class Streams:
         )
 
 
+def _resolved(value: T | None, name: str) -> T:
+    """A config field that ``config.resolve`` always fills: training takes resolved configs."""
+    if value is None:
+        raise ValueError(f"{name} is unset: training takes a config from config.resolve()")
+    return value
+
+
+# registry.load checks the plugin contract but is typed `-> type`: the casts below name the
+# kind it checked (warn_redundant_casts flags them once registry.load is typed per kind).
 def build_env(cfg: RunConfig) -> EnvPlugin:
-    env_cls = registry.load("envs", cfg.env.name)
+    env_cls = cast("type[EnvPlugin]", registry.load("envs", cfg.env.name))
     return env_cls(env_cls.Params.model_validate(cfg.env.params))
 
 
@@ -93,12 +105,15 @@ class Session:
     @classmethod
     def build(cls, cfg: RunConfig) -> Session:
         t = cfg.train
+        n_step = _resolved(t.steps_per_iteration, "train.steps_per_iteration")
+        n_envs = _resolved(t.n_envs, "train.n_envs")
         torch.set_num_threads(t.threads)
         streams = Streams.from_seed(t.seed)
         env = build_env(cfg)
-        target = env.targets()[cfg.env.target]
-        agent_cls = registry.load("agents", cfg.agent.name)
-        cur_cls = registry.load("curricula", cfg.curriculum.name)
+        target = env.targets()[_resolved(cfg.env.target, "env.target")]
+        agent_name = _resolved(cfg.agent.name, "agent.name")
+        agent_cls = cast("type[Agent]", registry.load("agents", agent_name))
+        cur_cls = cast("type[Curriculum]", registry.load("curricula", cfg.curriculum.name))
         holder: dict[str, Any] = {}
         ctx = CurriculumContext(
             space=env.context_space,
@@ -109,7 +124,7 @@ class Session:
             value_fn=lambda obs: holder["agent"].value(obs),
             policy_fn=lambda obs: holder["agent"].predict(obs, deterministic=True),
             initial_obs_fn=env.initial_observations,
-            steps_per_iteration=t.steps_per_iteration,
+            steps_per_iteration=n_step,
             # PLR / VDS bootstrap through time-limit ends but not through terminations.
             extras={"horizon": env.horizon},
         )
@@ -121,7 +136,7 @@ class Session:
 
         hook = curriculum.observe_transitions if cur_cls.needs_transitions else None
         try:
-            batch = env.make_batch(t.n_envs, streams.env)
+            batch = env.make_batch(n_envs, streams.env)
         except MemoryError:
             raise ConfigError(
                 f"not enough memory for train.n_envs={t.n_envs} copies of env '{cfg.env.name}'."
@@ -137,8 +152,8 @@ class Session:
         agent_ctx = AgentContext(
             seed=streams.agent,
             gamma=env.gamma,
-            steps_per_iteration=t.steps_per_iteration,
-            n_envs=t.n_envs,
+            steps_per_iteration=n_step,
+            n_envs=n_envs,
             device=t.device,
         )
         agent = _build_agent(agent_cls, cfg, vec, agent_ctx)
@@ -193,10 +208,8 @@ class Session:
     def evaluate_now(self) -> dict[str, float]:
         protocol = self.env.evaluation()
         targets = self.env.targets()
-        names = [
-            self.cfg.env.target,
-            *[n for n in protocol.extra_targets if n != self.cfg.env.target],
-        ]
+        primary = _resolved(self.cfg.env.target, "env.target")
+        names = [primary, *[n for n in protocol.extra_targets if n != primary]]
         out: dict[str, float] = {}
         for j, name in enumerate(names):
             rng = np.random.default_rng([self.streams.evaluation, self.iteration, j])
@@ -241,7 +254,7 @@ class Session:
         }
         update_s = eval_s = 0.0
         self.curriculum_phase = "offset"
-        if self.iteration > t.n_offset:
+        if self.iteration > _resolved(t.n_offset, "train.n_offset"):
             emit("phase", {"phase": PHASE_UPDATE})
             u0 = time.perf_counter()
             info = self.curriculum.update(batch) or {}
@@ -269,7 +282,9 @@ class Session:
         )
 
 
-def _build_agent(agent_cls: type, cfg: RunConfig, vec: CurriculumVecEnv, ctx: AgentContext) -> Any:
+def _build_agent(
+    agent_cls: type[Agent], cfg: RunConfig, vec: CurriculumVecEnv, ctx: AgentContext
+) -> Any:
     """The agent, with the errors its library raises for bad parameters as ConfigErrors.
 
     SB3 and torch check some parameters only when the agent is built (assertions, torch's

@@ -82,6 +82,7 @@ class CurriculumVecEnv(VecEnv):
         self._actions = actions
 
     def step_wait(self):
+        assert self._actions is not None, "step_wait() without step_async()"
         obs, rew, term, trunc, succ = self.batch.step(self._actions)
         # One copy into an array this env owns: SB3 keeps it as its last observation while
         # _reset_slots writes the new episodes' first observations into it.

@@ -12,11 +12,15 @@ import os
 import tempfile
 from pathlib import Path
 from types import TracebackType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sprlcli.errors import ConfigError
 from sprlcli.particles_io import umask_mode
+
+if TYPE_CHECKING:  # imageio is the optional video extra, imported on first use
+    from imageio.core.format import Format
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 _INSTALL = "pip install 'sprl[video]' (imageio and imageio-ffmpeg)"
@@ -55,9 +59,9 @@ class VideoWriter:
         )
         os.close(fd)
         self._tmp = Path(tmp)
-        self._writer = None
+        self._writer: Format.Writer | None = None
 
-    def _open(self):
+    def _open(self) -> Format.Writer:
         import imageio
 
         if self.path.suffix.lower() == ".gif":

@@ -86,6 +86,7 @@ class CurriculumWrapper(gym.Wrapper):
         self._success = self._success or bool(info.get("is_success", False))
         done = bool(terminated or truncated)
         if self.curriculum.needs_transitions:
+            assert self.context is not None  # set by reset(), which step() follows
             self.curriculum.observe_transitions(
                 self._obs[None],
                 np.asarray(action)[None],
@@ -125,6 +126,7 @@ class CurriculumWrapper(gym.Wrapper):
         return info
 
     def _finish(self) -> None:
+        assert self.context is not None  # set by reset(), which step() follows
         record = EpisodeRecord(
             context=self.context.copy(),
             discounted_return=self._disc,
