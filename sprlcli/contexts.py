@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 def logsumexp(a: np.ndarray, axis: int | None = None) -> np.ndarray:
@@ -109,7 +110,7 @@ class Distribution(abc.ABC):
 class Uniform(Distribution):
     """Uniform over a box [low, high]."""
 
-    def __init__(self, low: Sequence[float], high: Sequence[float]) -> None:
+    def __init__(self, low: ArrayLike, high: ArrayLike) -> None:
         self.low = np.asarray(low, dtype=float)
         self.high = np.asarray(high, dtype=float)
         self.dim = self.low.size
@@ -132,10 +133,10 @@ class Gaussian(Distribution):
 
     def __init__(
         self,
-        mean: Sequence[float],
-        cov: np.ndarray,
-        low: Sequence[float] | None = None,
-        high: Sequence[float] | None = None,
+        mean: ArrayLike,
+        cov: ArrayLike,
+        low: ArrayLike | None = None,
+        high: ArrayLike | None = None,
     ) -> None:
         self.mean = np.asarray(mean, dtype=float)
         self.cov = np.atleast_2d(np.asarray(cov, dtype=float))
@@ -185,7 +186,7 @@ def sample_gaussian_in_box(
 class GaussianMixture(Distribution):
     """sum_k w_k N(mean_k, cov_k)."""
 
-    def __init__(self, weights: Sequence[float], components: Sequence[Gaussian]) -> None:
+    def __init__(self, weights: ArrayLike, components: Sequence[Gaussian]) -> None:
         self.weights = np.asarray(weights, dtype=float) / np.sum(weights)
         self.components = list(components)
         self.dim = self.components[0].dim
@@ -212,7 +213,7 @@ class Atoms(Distribution):
     """
 
     def __init__(
-        self, points: np.ndarray, weights: Sequence[float] | None = None, floor_log: float = -1000.0
+        self, points: ArrayLike, weights: ArrayLike | None = None, floor_log: float = -1000.0
     ) -> None:
         self.points = np.atleast_2d(np.asarray(points, dtype=float))
         m = len(self.points)
@@ -236,7 +237,7 @@ class Atoms(Distribution):
 class Empirical(Distribution):
     """Equally weighted (or weighted) particles; sampling resamples them."""
 
-    def __init__(self, particles: np.ndarray, weights: np.ndarray | None = None) -> None:
+    def __init__(self, particles: ArrayLike, weights: ArrayLike | None = None) -> None:
         self.particles = np.atleast_2d(np.asarray(particles, dtype=float))
         self.dim = self.particles.shape[1]
         self.weights = None if weights is None else np.asarray(weights, float) / np.sum(weights)

@@ -14,9 +14,10 @@ import functools
 import os
 import sys
 from collections.abc import Callable, Iterator
-from typing import Any, TypeVar
+from typing import ParamSpec, TypeVar
 
-F = TypeVar("F", bound=Callable[..., Any])
+P = ParamSpec("P")
+R = TypeVar("R")
 _real_stdout: list[int] = []  # descriptors of the real stdout while reserved (innermost last)
 
 
@@ -58,17 +59,17 @@ def emit(text: str) -> None:
         data = data[os.write(_real_stdout[-1], data) :]
 
 
-def json_guard(command: F) -> F:
+def json_guard(command: Callable[P, R]) -> Callable[P, R]:
     """Run ``command`` under :func:`stdout_reserved` when it is called with ``json_out=True``.
 
     The wrapper keeps the command's signature (``functools.wraps``), which is what typer reads.
     """
 
     @functools.wraps(command)
-    def run(*args: Any, **kwargs: Any) -> Any:
+    def run(*args: P.args, **kwargs: P.kwargs) -> R:
         if not kwargs.get("json_out"):
             return command(*args, **kwargs)
         with stdout_reserved():
             return command(*args, **kwargs)
 
-    return run  # type: ignore[return-value]
+    return run
