@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: venv demo test lint
+.PHONY: venv demo test lint typecheck
 
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
@@ -23,3 +23,7 @@ test: venv
 lint: venv
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+
+# mypy on sprlcli/, sprl/ and plugins/, as [tool.mypy] in pyproject.toml sets it up.
+typecheck: venv
+	$(PY) -m mypy
