@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import difflib
 import json
 import os
 import sys
@@ -442,14 +441,7 @@ def plugins_check(
 ) -> None:
     """Import plugins and validate their contract; exit 4 if the named one is broken."""
     if name is not None:
-        every = [info.name for kind in registry.GROUPS for info in registry.list_plugins(kind)]
-        if name not in every:
-            close = difflib.get_close_matches(name, every, n=1)
-            hint = f" Did you mean '{close[0]}'?" if close else ""
-            raise PluginError(
-                f"no plugin named '{name}' in any group ({', '.join(registry.GROUPS.values())})."
-                f"{hint} `sprl plugins list` shows all plugins."
-            )
+        registry.named(name)  # an unknown name is an error with "did you mean"
     results = registry.check(name=name)
     if json_out:
         emit(

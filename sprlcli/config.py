@@ -11,7 +11,6 @@ directory stores and what resume uses.
 from __future__ import annotations
 
 import copy
-import difflib
 import re
 from pathlib import Path
 from typing import Annotated, Any
@@ -20,7 +19,7 @@ import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator
 
 from sprlcli import registry
-from sprlcli.errors import ConfigError, excerpt
+from sprlcli.errors import ConfigError, did_you_mean, excerpt
 
 # A config or spec holds a few hundred values; more after expanding YAML aliases is a bomb.
 MAX_YAML_NODES = 100_000
@@ -140,8 +139,7 @@ def format_validation(exc: ValidationError, where: str, prefix: str = "") -> str
                 allowed = list(model.model_fields)  # type: ignore[union-attr]
             except Exception:
                 allowed = []
-            close = difflib.get_close_matches(str(field), allowed, n=1)
-            msg = "unknown key" + (f"; did you mean '{close[0]}'?" if close else "")
+            msg = "unknown key" + did_you_mean(field, allowed, clause=True)
             if allowed:
                 msg += f" Allowed: {', '.join(allowed)}"
         elif "input" in err and err["type"] not in ("missing",):
@@ -344,8 +342,7 @@ def validate_params(kind: str, name: str, cls: type, params: dict, where: str) -
             msg = err["msg"]
             if err["type"] == "extra_forbidden":
                 allowed = list(cls.Params.model_fields)
-                close = difflib.get_close_matches(str(err["loc"][-1]), allowed, n=1)
-                msg = "unknown parameter" + (f"; did you mean '{close[0]}'?" if close else "")
+                msg = "unknown parameter" + did_you_mean(err["loc"][-1], allowed, clause=True)
                 msg += f" Allowed: {', '.join(allowed) or 'none'}"
             elif "input" in err and loc:
                 msg += f" (got {excerpt(err['input'])})"
@@ -403,11 +400,9 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
     targets = env.targets()
     target = cfg.env.target or env_cls.default_target
     if target not in targets:
-        close = difflib.get_close_matches(target, list(targets), n=1)
-        hint = f" Did you mean '{close[0]}'?" if close else ""
         raise ConfigError(
-            f"unknown target '{target}' for env '{cfg.env.name}' (env.target in {where}).{hint} "
-            f"Allowed: {', '.join(targets)}."
+            f"unknown target '{target}' for env '{cfg.env.name}' (env.target in {where})."
+            f"{did_you_mean(target, targets)} Allowed: {', '.join(targets)}."
         )
     agent_name = cfg.agent.name or env_cls.default_agent
     agent_cls = registry.load("agents", agent_name)

@@ -6,7 +6,9 @@ Exit codes: 0 ok, 1 runtime failure, 2 usage, 3 config / input, 4 plugin, 5 a cl
 
 from __future__ import annotations
 
+import difflib
 import reprlib
+from collections.abc import Iterable
 from typing import Any
 
 EXCERPT_CHARS = 80
@@ -78,3 +80,16 @@ def excerpt(value: Any, limit: int = EXCERPT_CHARS) -> str:
     except Exception:  # a value whose __repr__ fails must not turn one error into another
         text = f"<{type(value).__name__}>"
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def did_you_mean(name: object, choices: Iterable[object], clause: bool = False) -> str:
+    """The hint for a misspelt ``name``: " Did you mean 'x'?" after a sentence, or with
+    ``clause`` "; did you mean 'x'?" inside one; "" when no choice is close.
+
+    Every "unknown name" message of sprl (plugins, parameters, keys, targets, specs) suggests
+    through this, so they all suggest alike.
+    """
+    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1)
+    if not close:
+        return ""
+    return f"; did you mean '{close[0]}'?" if clause else f" Did you mean '{close[0]}'?"

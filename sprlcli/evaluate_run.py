@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import difflib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sprlcli.errors import ConfigError, excerpt
+from sprlcli.errors import ConfigError, did_you_mean, excerpt
 from sprlcli.evaluation import evaluate
 from sprlcli.runs import RunDir
 from sprlcli.training import Session
@@ -48,11 +47,9 @@ def evaluate_run(
         targets = session.env.targets()
         if target is not None:
             if target not in targets:
-                close = difflib.get_close_matches(target, list(targets), n=1)
-                hint = f" Did you mean '{close[0]}'?" if close else ""
                 raise ConfigError(
-                    f"--target {target}: env '{cfg.env.name}' has no such target.{hint} "
-                    f"Allowed: {', '.join(targets)}."
+                    f"--target {target}: env '{cfg.env.name}' has no such target."
+                    f"{did_you_mean(target, targets)} Allowed: {', '.join(targets)}."
                 )
             names = [target]
         else:

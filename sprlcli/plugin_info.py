@@ -9,7 +9,6 @@ them with a classmethod ``extra_parameters()`` returning the same dicts.
 
 from __future__ import annotations
 
-import difflib
 import inspect
 import typing
 from typing import Any
@@ -19,7 +18,6 @@ from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
 from sprlcli import registry
-from sprlcli.errors import PluginError
 
 MAX_LISTED = 6  # array values longer than this are shown by shape only
 
@@ -29,21 +27,7 @@ def describe(name: str) -> list[dict[str, Any]]:
 
     Raises ``PluginError`` (with "did you mean") when no plugin has that name.
     """
-    found = [
-        info
-        for kind in registry.GROUPS
-        for info in registry.list_plugins(kind)
-        if info.name == name
-    ]
-    if not found:
-        every = [info.name for kind in registry.GROUPS for info in registry.list_plugins(kind)]
-        close = difflib.get_close_matches(name, every, n=1)
-        hint = f" Did you mean '{close[0]}'?" if close else ""
-        raise PluginError(
-            f"no plugin named '{name}' in any group ({', '.join(registry.GROUPS.values())})."
-            f"{hint} `sprl plugins list` shows all plugins."
-        )
-    return [describe_one(info.kind, info.name) for info in found]
+    return [describe_one(info.kind, info.name) for info in registry.named(name)]
 
 
 def describe_one(kind: str, name: str) -> dict[str, Any]:

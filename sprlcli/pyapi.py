@@ -9,7 +9,6 @@ error is the same :class:`~sprlcli.errors.SprlError` with the same one-paragraph
 from __future__ import annotations
 
 import csv
-import difflib
 import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -23,7 +22,7 @@ from sprlcli import registry
 from sprlcli.api import CurriculumContext, EnvPlugin
 from sprlcli.config import RunConfig, TrainSection
 from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform
-from sprlcli.errors import ConfigError, PluginError
+from sprlcli.errors import ConfigError, PluginError, did_you_mean
 
 # --------------------------------------------------------------------------- runs
 
@@ -106,11 +105,9 @@ def _overrides_to_flags(overrides: Mapping[str, Any]) -> dict[str, Any]:
             for name, v in value.items():
                 flags[f"{_PARAM_MAPPINGS[key]}.{name}"] = v
         else:
-            close = difflib.get_close_matches(key, allowed, n=1)
-            hint = f" Did you mean '{close[0]}'?" if close else ""
             raise ConfigError(
-                f"sprl.train() got an unknown keyword '{key}'.{hint} Allowed besides the named "
-                f"arguments: {', '.join(allowed)}."
+                f"sprl.train() got an unknown keyword '{key}'.{did_you_mean(key, allowed)} "
+                f"Allowed besides the named arguments: {', '.join(allowed)}."
             )
     return flags
 

@@ -10,7 +10,6 @@ plugins: through the entry points of the installed ``sprl`` distribution.
 
 from __future__ import annotations
 
-import difflib
 import importlib.metadata as md
 import inspect
 import warnings
@@ -20,7 +19,7 @@ from functools import cache
 from pydantic import BaseModel
 
 from sprlcli.api import API_VERSION, PLUGIN_KINDS
-from sprlcli.errors import PluginError
+from sprlcli.errors import PluginError, did_you_mean
 
 GROUPS = {kind: f"sprl.{kind}" for kind in PLUGIN_KINDS}
 KIND_SINGULAR = {"envs": "env", "agents": "agent", "curricula": "curriculum"}
@@ -85,12 +84,25 @@ def find(kind: str, name: str) -> PluginInfo:
         if info.name == name:
             return info
     names = [p.name for p in plugins]
-    close = difflib.get_close_matches(name, names, n=1)
-    hint = f" Did you mean '{close[0]}'?" if close else ""
     raise PluginError(
-        f"unknown {KIND_SINGULAR[kind]} '{name}' (entry-point group {GROUPS[kind]}).{hint} "
-        f"Installed: {', '.join(names) or 'none'}. `sprl plugins list` shows all plugins."
+        f"unknown {KIND_SINGULAR[kind]} '{name}' (entry-point group {GROUPS[kind]})."
+        f"{did_you_mean(name, names)} Installed: {', '.join(names) or 'none'}. "
+        "`sprl plugins list` shows all plugins."
     )
+
+
+def named(name: str) -> list[PluginInfo]:
+    """Every installed plugin called ``name`` (one per kind at most), or a PluginError with
+    "did you mean" when no group has one."""
+    every = [info for kind in GROUPS for info in list_plugins(kind)]
+    found = [info for info in every if info.name == name]
+    if not found:
+        raise PluginError(
+            f"no plugin named '{name}' in any group ({', '.join(GROUPS.values())})."
+            f"{did_you_mean(name, [info.name for info in every])} `sprl plugins list` shows "
+            "all plugins."
+        )
+    return found
 
 
 def check_contract(kind: str, obj: object) -> None:

@@ -14,7 +14,6 @@ separated), then in a ``reproductions`` folder of the current directory.
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import os
 import re
@@ -25,7 +24,7 @@ from typing import Any, Literal, get_args, get_origin
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from sprlcli.config import Int, RunConfig, deep_merge, load_yaml
-from sprlcli.errors import ConfigError, UsageError, excerpt
+from sprlcli.errors import ConfigError, UsageError, did_you_mean, excerpt
 
 REPRODUCTIONS_ENV = "SPRL_REPRODUCTIONS"
 REQUIRED_PROFILES = ("paper",)
@@ -338,8 +337,7 @@ def format_spec_errors(exc: ValidationError, file: str) -> str:
         if err["type"] == "extra_forbidden":
             model = _model_at(loc[:-1])
             allowed = list(model.model_fields) if model else []
-            close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
-            msg = "unknown key" + (f"; did you mean '{close[0]}'?" if close else "")
+            msg = "unknown key" + did_you_mean(loc[-1], allowed, clause=True)
             if allowed:
                 msg += f" Allowed: {', '.join(allowed)}"
         elif err["type"] == "missing":
@@ -449,11 +447,9 @@ def find_spec(name_or_file: str) -> Path:
     specs = bundled_specs()
     if name_or_file in specs:
         return specs[name_or_file]
-    close = difflib.get_close_matches(name_or_file, list(specs), n=1)
-    hint = f" Did you mean '{close[0]}'?" if close else ""
     where = ", ".join(str(d) for d in spec_dirs())
     raise ConfigError(
-        f"no reproduction spec named '{name_or_file}'.{hint} Bundled: "
+        f"no reproduction spec named '{name_or_file}'.{did_you_mean(name_or_file, specs)} Bundled: "
         f"{', '.join(specs) or 'none'} (looked in {where}; set {REPRODUCTIONS_ENV} to add "
         "folders), or give the path of a .yaml file."
     )
@@ -525,11 +521,9 @@ def parse_only(text: str, spec: Spec, profile: str) -> list[str]:
     allowed = list(spec.curricula)
     for n in names:
         if n not in spec.curricula:
-            close = difflib.get_close_matches(n, allowed, n=1)
-            hint = f" Did you mean '{close[0]}'?" if close else ""
             raise ConfigError(
-                f"--only: spec '{spec.name}' has no curriculum {excerpt(n)}.{hint} "
-                f"Allowed: {', '.join(allowed)}."
+                f"--only: spec '{spec.name}' has no curriculum {excerpt(n)}."
+                f"{did_you_mean(n, allowed)} Allowed: {', '.join(allowed)}."
             )
     return names
 

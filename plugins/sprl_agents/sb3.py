@@ -10,7 +10,6 @@ name (``tanh``, ``relu``, ``elu``, ...) rather than a Python class.
 from __future__ import annotations
 
 import contextlib
-import difflib
 import inspect
 import math
 import os
@@ -28,7 +27,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sprlcli.api import API_VERSION, Agent, AgentContext, PluginParams
-from sprlcli.errors import TrainingDiverged, excerpt
+from sprlcli.errors import TrainingDiverged, did_you_mean, excerpt
 
 ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
     "tanh": torch.nn.Tanh,
@@ -180,10 +179,9 @@ class SB3Params(PluginParams):
                     "metrics rows and SB3's losses, keyed by env steps"
                 )
             if key not in allowed:
-                close = difflib.get_close_matches(key, list(allowed), n=1)
-                hint = f"; did you mean '{close[0]}'?" if close else ""
                 raise ValueError(
-                    f"unknown parameter '{key}' of {self.algo.__name__}{hint} "
+                    f"unknown parameter '{key}' of {self.algo.__name__}"
+                    f"{did_you_mean(key, allowed, clause=True)} "
                     f"Allowed: {', '.join(sorted(allowed))}"
                 )
             value = self.model_extra[key] = _check_value(self.algo, key, value)
