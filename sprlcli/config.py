@@ -13,7 +13,7 @@ from __future__ import annotations
 import copy
 import re
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, get_args, get_origin
 
 import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator
@@ -119,33 +119,65 @@ class RunConfig(_Strict):
     train: TrainSection = Field(default_factory=TrainSection)
 
 
-def _loc(err: dict) -> str:
-    return ".".join(str(p) for p in err["loc"]) or "(top level)"
+def yaml_path(loc: tuple[Any, ...], prefix: str = "") -> str:
+    """A pydantic error location as YAML spells it: ``claims[0].kind``, after ``prefix``."""
+    out = prefix
+    for p in loc:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out or "(top level)"
 
 
-def format_validation(exc: ValidationError, where: str, prefix: str = "") -> str:
-    """One paragraph naming every invalid field and what is allowed."""
+def model_at(model: type[BaseModel], loc: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The pydantic model that holds the field at ``loc`` below ``model`` (None: not a model)."""
+    ann: Any = model
+    for p in loc:
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            field = ann.model_fields.get(str(p))
+            if field is None:
+                return None
+            ann = field.annotation
+            continue
+        origin = get_origin(ann)
+        args = [a for a in get_args(ann) if a is not type(None)]
+        if origin in (list, dict) and args:
+            ann = args[-1]
+        elif args:  # Optional[X]
+            ann = args[0]
+            if get_origin(ann) in (list, dict):
+                ann = get_args(ann)[-1]
+        else:
+            return None
+    return ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+
+
+def format_validation(
+    exc: ValidationError, model: type[BaseModel], prefix: str = "", noun: str = "key"
+) -> str:
+    """Every error of ``exc`` (raised validating ``model``), '; '-joined, for one paragraph.
+
+    Each names its YAML path (after ``prefix``) and what is wrong: an unknown ``noun`` gets
+    "did you mean" and the allowed names, a missing one says so, and the bad value is quoted
+    (bounded) unless the message already quotes it or it is a whole mapping. Run configs,
+    plugin parameters and reproduction specs all report through this.
+    """
     parts = []
     for err in exc.errors():
-        loc = prefix + _loc(err)
-        msg = err["msg"]
+        loc = tuple(err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
-            field = err["loc"][-1]
-            parent = err["loc"][:-1]
-            model = RunConfig
-            try:
-                for p in parent:
-                    model = model.model_fields[p].annotation  # type: ignore[assignment]
-                allowed = list(model.model_fields)  # type: ignore[union-attr]
-            except Exception:
-                allowed = []
-            msg = "unknown key" + did_you_mean(field, allowed, clause=True)
-            if allowed:
-                msg += f" Allowed: {', '.join(allowed)}"
-        elif "input" in err and err["type"] not in ("missing",):
-            msg += f" (got {excerpt(err['input'])})"
-        parts.append(f"{loc}: {msg.removeprefix('Value error, ')}")
-    return f"invalid configuration in {where}: " + "; ".join(parts) + "."
+            holder = model_at(model, loc[:-1])
+            allowed = list(holder.model_fields) if holder is not None else None
+            msg = f"unknown {noun}" + did_you_mean(loc[-1], allowed or [], clause=True)
+            if allowed is not None:
+                msg += f" Allowed: {', '.join(allowed) or 'none'}"
+        elif err["type"] == "missing":
+            msg = f"required {noun} missing"
+        elif "input" in err and not isinstance(err["input"], dict):
+            quoted = excerpt(err["input"])
+            if quoted not in msg:
+                msg += f" (got {quoted})"
+        parts.append(f"{yaml_path(loc, prefix)}: {msg}")
+    return "; ".join(parts)
 
 
 class _DuplicateKey(Exception):
@@ -328,7 +360,9 @@ def validate(data: dict[str, Any], where: str) -> RunConfig:
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_validation(exc, where)) from None
+        raise ConfigError(
+            f"invalid configuration in {where}: {format_validation(exc, RunConfig)}."
+        ) from None
 
 
 def validate_params(kind: str, name: str, cls: type, params: dict, where: str) -> dict:
@@ -336,21 +370,9 @@ def validate_params(kind: str, name: str, cls: type, params: dict, where: str) -
     try:
         model = cls.Params.model_validate(params)
     except ValidationError as exc:
-        parts = []
-        for err in exc.errors():
-            loc = ".".join(str(p) for p in err["loc"])
-            msg = err["msg"]
-            if err["type"] == "extra_forbidden":
-                allowed = list(cls.Params.model_fields)
-                msg = "unknown parameter" + did_you_mean(err["loc"][-1], allowed, clause=True)
-                msg += f" Allowed: {', '.join(allowed) or 'none'}"
-            elif "input" in err and loc:
-                msg += f" (got {excerpt(err['input'])})"
-            msg = msg.removeprefix("Value error, ")
-            path = f"{section}.params.{loc}" if loc else f"{section}.params"
-            parts.append(f"{path}: {msg}")
+        errors = format_validation(exc, cls.Params, prefix=f"{section}.params", noun="parameter")
         raise ConfigError(
-            f"invalid parameters for {section} '{name}' in {where}: " + "; ".join(parts) + "."
+            f"invalid parameters for {section} '{name}' in {where}: {errors}."
         ) from None
     dumped = model.model_dump(mode="json")
     dumped.update(model.model_extra or {})

@@ -19,11 +19,11 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from sprlcli.config import Int, RunConfig, deep_merge, load_yaml
+from sprlcli.config import Int, RunConfig, deep_merge, format_validation, load_yaml
 from sprlcli.errors import ConfigError, UsageError, did_you_mean, excerpt
 
 REPRODUCTIONS_ENV = "SPRL_REPRODUCTIONS"
@@ -299,55 +299,6 @@ class Spec(_Strict):
 # --------------------------------------------------------------------------- loading
 
 
-def _yaml_path(loc: tuple[Any, ...]) -> str:
-    out = ""
-    for p in loc:
-        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
-    return out or "(top level)"
-
-
-def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
-    """The pydantic model that holds the field at ``loc`` (for listing allowed keys)."""
-    ann: Any = Spec
-    for p in loc:
-        if isinstance(ann, type) and issubclass(ann, BaseModel):
-            field = ann.model_fields.get(str(p))
-            if field is None:
-                return None
-            ann = field.annotation
-            continue
-        origin = get_origin(ann)
-        args = [a for a in get_args(ann) if a is not type(None)]
-        if origin in (list, dict) and args:
-            ann = args[-1]
-        elif args:  # Optional[X]
-            ann = args[0]
-            if get_origin(ann) in (list, dict):
-                ann = get_args(ann)[-1]
-        else:
-            return None
-    return ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
-
-
-def format_spec_errors(exc: ValidationError, file: str) -> str:
-    parts = []
-    for err in exc.errors():
-        loc = tuple(err["loc"])
-        msg = err["msg"].removeprefix("Value error, ")
-        if err["type"] == "extra_forbidden":
-            model = _model_at(loc[:-1])
-            allowed = list(model.model_fields) if model else []
-            msg = "unknown key" + did_you_mean(loc[-1], allowed, clause=True)
-            if allowed:
-                msg += f" Allowed: {', '.join(allowed)}"
-        elif err["type"] == "missing":
-            msg = "required key missing"
-        elif "input" in err and err["type"] not in ("value_error",):
-            msg += f" (got {excerpt(err['input'])})"
-        parts.append(f"{_yaml_path(loc)}: {msg}")
-    return f"invalid reproduction spec {file}: " + "; ".join(parts) + "."
-
-
 def _fail(file: str, path: str, msg: str, allowed: list[str] | None = None) -> ConfigError:
     text = f"invalid reproduction spec {file}: {path}: {msg}."
     if allowed is not None:
@@ -406,7 +357,9 @@ def load_spec(path: Path) -> Spec:
     try:
         spec = Spec.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_spec_errors(exc, str(path))) from None
+        raise ConfigError(
+            f"invalid reproduction spec {path}: {format_validation(exc, Spec)}."
+        ) from None
     check_spec(spec, str(path))
     return spec
 
