@@ -13,7 +13,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -22,6 +21,7 @@ import numpy as np
 import typer
 
 from sprlcli import ot as sot
+from sprlcli.atomic import AtomicPath
 from sprlcli.errors import ConfigError, UsageError
 from sprlcli.particles_io import (
     ParticleSet,
@@ -29,7 +29,6 @@ from sprlcli.particles_io import (
     check_same_dimension,
     check_writable,
     read_particles,
-    umask_mode,
     write_particles,
 )
 
@@ -95,11 +94,11 @@ def _fmt_vec(v: list[float], shown: int = 4) -> str:
 
 def draw_plot(
     path: Path, sets: list[ParticleSet], bary: np.ndarray, weights: np.ndarray, overwrite: bool
-) -> Path:
+) -> AtomicPath:
     """Inputs and barycenter: 1-D histograms, 2-D scatter, first two dims for d > 2.
 
-    Draws into a temporary file beside ``path`` and returns it; the caller moves it into
-    place once everything else succeeded, so a failure leaves nothing behind.
+    Draws into a temporary file beside ``path`` and returns it uncommitted; the caller commits
+    it once everything else succeeded (or discards it), so a failure leaves nothing behind.
     """
     import matplotlib
 
@@ -138,17 +137,16 @@ def draw_plot(
     ax.legend(fontsize="small")
     fig.tight_layout()
     check_output_path_plot(path, overwrite)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    plot_file = AtomicPath(path)
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with open(plot_file.tmp, "wb") as fh:
             fig.savefig(fh, format=path.suffix.lower().lstrip("."), dpi=120)
-        os.chmod(tmp, umask_mode())
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        plot_file.discard()
         raise
     finally:
         plt.close(fig)
-    return Path(tmp)
+    return plot_file
 
 
 def check_output_path_plot(path: Path, overwrite: bool) -> None:
@@ -335,15 +333,15 @@ def barycenter(
             "The barycenter computation produced non-finite values; try --backend exact."
         )
 
-    plot_tmp = None if plot is None else draw_plot(plot, sets, res.particles, w, overwrite)
+    plot_file = None if plot is None else draw_plot(plot, sets, res.particles, w, overwrite)
     try:
         write_particles(out, res.particles, res.weights, overwrite=overwrite)
     except BaseException:
-        if plot_tmp is not None:
-            plot_tmp.unlink(missing_ok=True)
+        if plot_file is not None:
+            plot_file.discard()
         raise
-    if plot_tmp is not None:
-        os.replace(plot_tmp, plot)
+    if plot_file is not None:
+        plot_file.commit()
     report: dict[str, Any] = {
         "inputs": [],
         "barycenter": {"path": str(out), "n": len(res.particles), "d": d},

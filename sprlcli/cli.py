@@ -568,8 +568,6 @@ def render(
     title: Annotated[str, typer.Option(help="Figure title.")] = "",
 ) -> None:
     """Draw an env (and contexts, e.g. a run's curriculum snapshot) to a PNG."""
-    import tempfile
-
     from sprlcli import config as cfgmod
 
     if out_path.suffix.lower() != ".png":
@@ -598,18 +596,14 @@ def render(
             f"{where} holds {pts.shape[1]}-D contexts but env '{env}' has {dim}-D contexts "
             f"({', '.join(plugin.context_space.names)})."
         )
-    fd, tmp = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.stem}.", suffix=".png")
-    os.close(fd)
-    try:
-        plugin.render(tmp, pts, title)
-        from sprlcli.particles_io import umask_mode
+    from sprlcli.atomic import AtomicPath
 
-        os.chmod(tmp, umask_mode())
-        os.replace(tmp, out_path)
+    try:
+        # The suffix: the plugin's writer picks the format by the file name's extension.
+        with AtomicPath(out_path, suffix=".png") as tmp:
+            plugin.render(str(tmp), pts, title)
     except NotImplementedError as exc:
         raise ConfigError(f"env '{env}' cannot render: {exc}") from None
-    finally:
-        Path(tmp).unlink(missing_ok=True)
     err.print(f"wrote {out_path}")
 
 

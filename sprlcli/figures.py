@@ -23,6 +23,8 @@ from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
+from sprlcli.atomic import AtomicPath
+
 if TYPE_CHECKING:
     from matplotlib.typing import RcKeyType
 
@@ -120,9 +122,13 @@ def _style() -> Iterator[Any]:
 
 
 def _save(plt: Any, fig: Any, stem: Path) -> list[Path]:
-    paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
-    fig.savefig(paths[0], dpi=120)
-    fig.savefig(paths[1])
+    paths = []
+    for suffix, dpi in ((".png", 120), (".pdf", None)):  # None: matplotlib's default
+        path = stem.with_suffix(suffix)
+        # The suffix: matplotlib picks the format by the file name's extension.
+        with AtomicPath(path, suffix=suffix) as tmp:
+            fig.savefig(tmp, dpi=dpi)
+        paths.append(path)
     plt.close(fig)
     return paths
 

@@ -153,14 +153,14 @@ def _wandb(run_path: Path, config: dict[str, Any]) -> Any:
     import wandb
     from stable_baselines3.common.logger import KVWriter
 
-    from sprlcli.runs import atomic_write_text
+    from sprlcli.atomic import atomic_write
 
     folder = run_path / WANDB_FOLDER
     folder.mkdir(parents=True, exist_ok=True)
     id_file = folder / WANDB_ID_FILE
     run_id = id_file.read_text().strip() if id_file.exists() else uuid.uuid4().hex[:12]
     if not id_file.exists():
-        atomic_write_text(id_file, run_id)
+        atomic_write(id_file, run_id)
     try:
         run = wandb.init(
             dir=str(run_path),  # W&B makes RUN/wandb/ inside it

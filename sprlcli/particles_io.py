@@ -24,7 +24,6 @@ import csv
 import io
 import math
 import os
-import tempfile
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from typing import IO
 
 import numpy as np
 
+from sprlcli.atomic import AtomicPath
 from sprlcli.errors import ConfigError, excerpt
 
 FORMATS = (".npy", ".npz", ".csv")
@@ -318,15 +318,6 @@ def check_writable(path: Path, what: str, overwrite: bool) -> None:
         raise ConfigError(f"{what} '{path}' already exists; pass --overwrite to replace it.")
 
 
-def umask_mode(base: int = 0o666) -> int:
-    """``base`` under the process's umask: what a plain ``open()`` (0o666) or ``mkdir()``
-    (0o777) would give. ``mkstemp`` / ``mkdtemp`` create 0600 / 0700, which would hide results
-    from labmates on a shared filesystem, so atomic writers chmod their temporary to this."""
-    mask = os.umask(0)  # the only portable way to read the umask is to set it
-    os.umask(mask)
-    return base & ~mask
-
-
 def write_particles(
     path: str | os.PathLike[str],
     particles: np.ndarray,
@@ -337,29 +328,20 @@ def write_particles(
     """Write particles (and masses) in the format of ``path``'s extension, atomically."""
     path = check_output_path(path, overwrite=overwrite, weights=weights is not None)
     particles = np.asarray(particles, dtype=np.float64)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            suffix = _suffix(path)
-            if suffix == ".npy":
-                np.save(fh, particles, allow_pickle=False)
-            elif suffix == ".npz":
-                arrays = {"particles": particles}
-                if weights is not None:
-                    arrays["weights"] = np.asarray(weights, dtype=np.float64)
-                np.savez(fh, **arrays)
-            else:
-                cols = [f"x{i}" for i in range(particles.shape[1])]
-                table = particles
-                if weights is not None:
-                    cols.append("weight")
-                    table = np.column_stack([particles, weights])
-                np.savetxt(
-                    fh, table, delimiter=",", header=",".join(cols), comments="", fmt="%.17g"
-                )
-        os.chmod(tmp, umask_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with AtomicPath(path) as tmp, open(tmp, "wb") as fh:
+        suffix = _suffix(path)
+        if suffix == ".npy":
+            np.save(fh, particles, allow_pickle=False)
+        elif suffix == ".npz":
+            arrays = {"particles": particles}
+            if weights is not None:
+                arrays["weights"] = np.asarray(weights, dtype=np.float64)
+            np.savez(fh, **arrays)
+        else:
+            cols = [f"x{i}" for i in range(particles.shape[1])]
+            table = particles
+            if weights is not None:
+                cols.append("weight")
+                table = np.column_stack([particles, weights])
+            np.savetxt(fh, table, delimiter=",", header=",".join(cols), comments="", fmt="%.17g")
     return path

@@ -679,16 +679,16 @@ def write_outputs(
     Nothing is written (and ``[]`` returned) when report.json records the same
     :func:`inputs_digest`, i.e. no run changed since, unless ``force``.
     """
-    from sprlcli.runs import atomic_write_text
+    from sprlcli.atomic import atomic_write
 
     d = exp.path
     digest = inputs_digest(exp, plots, report.get("aggregate", "mean"))
     if not force and _stored_digest(d / "report.json") == digest:
         return []
-    atomic_write_text(d / "report.json", json.dumps({**report, "inputs_digest": digest}, indent=2))
-    atomic_write_text(d / "report.md", render_markdown(report))
-    atomic_write_text(d / "results.csv", render_csv(report))
-    atomic_write_text(d / "claims.csv", render_claims_csv(report))
+    atomic_write(d / "report.json", json.dumps({**report, "inputs_digest": digest}, indent=2))
+    atomic_write(d / "report.md", render_markdown(report))
+    atomic_write(d / "results.csv", render_csv(report))
+    atomic_write(d / "claims.csv", render_claims_csv(report))
     written = [d / "report.json", d / "report.md", d / "results.csv", d / "claims.csv"]
     if plots:
         from sprlcli.figures import plot_contexts, plot_curves

@@ -181,8 +181,8 @@ def check_experiment_folder(exp: Path) -> None:
 
 
 def _write_experiment(p: dict[str, Any]) -> None:
+    from sprlcli.atomic import atomic_write
     from sprlcli.report import EXPERIMENT_FILE, SPEC_COPY, read_experiment_json
-    from sprlcli.runs import atomic_write_text
     from sprlcli.specs import spec_digest
 
     exp: Path = p["exp"]
@@ -222,8 +222,8 @@ def _write_experiment(p: dict[str, Any]) -> None:
             key=lambda r: (order.get(r["target"], 99), corder.get(r["curriculum"], 99), r["seed"]),
         ),
     }
-    atomic_write_text(exp / SPEC_COPY, p.get("spec_yaml") or Path(p["spec_path"]).read_text())
-    atomic_write_text(meta_path, json.dumps(meta, indent=2))
+    atomic_write(exp / SPEC_COPY, p.get("spec_yaml") or Path(p["spec_path"]).read_text())
+    atomic_write(meta_path, json.dumps(meta, indent=2))
 
 
 @contextlib.contextmanager

@@ -19,9 +19,10 @@ import shutil
 import time
 
 from sprlcli import config as cfgmod
+from sprlcli.atomic import atomic_write
 from sprlcli.config import RunConfig
 from sprlcli.errors import ConfigError
-from sprlcli.runs import RunDir, atomic_write_text, package_versions
+from sprlcli.runs import RunDir, package_versions
 from sprlcli.training import Session
 
 
@@ -70,7 +71,7 @@ def _prepare_locked(
     session.restore(run)
     # All checks passed: now the run directory may change.
     if iterations is not None:
-        atomic_write_text(run.config_path, cfgmod.to_yaml(cfg))
+        atomic_write(run.config_path, cfgmod.to_yaml(cfg))
     (run.path / "COMPLETE").unlink(missing_ok=True)
     shutil.rmtree(run.final_model.parent, ignore_errors=True)
     run.remove_temporaries()
@@ -95,4 +96,4 @@ def record_resume(run: RunDir, argv: list[str], done: int) -> None:
     changed = {k: (meta.get("versions", {}).get(k), v) for k, v in versions.items()}
     entry["versions_changed"] = {k: list(v) for k, v in changed.items() if v[0] not in (None, v[1])}
     meta.setdefault("resumes", []).append(entry)
-    atomic_write_text(meta_path, json.dumps(meta, indent=2))
+    atomic_write(meta_path, json.dumps(meta, indent=2))

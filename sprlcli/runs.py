@@ -45,9 +45,9 @@ from typing import Any
 
 import numpy as np
 
+from sprlcli.atomic import atomic_write, umask_mode
 from sprlcli.config import RunConfig, load_yaml, to_yaml, validate
 from sprlcli.errors import ConfigError, excerpt
-from sprlcli.particles_io import umask_mode
 
 try:
     import fcntl
@@ -73,33 +73,6 @@ CHECKPOINT_NAME = re.compile(r"iter_\d{5,}")
 STATE_KEYS = ("iteration", "curriculum", "rows", "updates", "torch_rng", "env_steps")
 
 
-def atomic_write_bytes(path: Path, data: bytes, durable: bool = True) -> None:
-    """Write ``path`` whole or not at all: a temporary file renamed over it.
-
-    ``durable`` also fsyncs the data before the rename (4 ms on the benchmark machine). The
-    files a run rewrites every iteration skip it: the rename alone already means a killed
-    process leaves the old or the new file, never a torn one, and the metrics files are
-    rebuilt from the checkpoint on resume.
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            if durable:
-                fh.flush()
-                os.fsync(fh.fileno())
-        os.chmod(tmp, umask_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_text(path: Path, text: str, durable: bool = True) -> None:
-    atomic_write_bytes(path, text.encode(), durable)
-
-
 def package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for name in VERSIONED_PACKAGES:
@@ -120,7 +93,7 @@ def save_snapshot_npz(
         arrays["weights"] = np.asarray(weights, dtype=float)
     arrays.update({k: np.asarray(v) for k, v in extra.items() if k not in arrays})
     np.savez(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue(), durable=False)  # one per iteration
+    atomic_write(path, buf.getvalue(), durable=False)  # one per iteration
 
 
 class LineCache:
@@ -245,7 +218,7 @@ class RunDir:
         return self._populate(cfg, argv)
 
     def _populate(self, cfg: RunConfig, argv: list[str]) -> RunDir:
-        atomic_write_text(self.config_path, to_yaml(cfg))
+        atomic_write(self.config_path, to_yaml(cfg))
         meta = {
             "command": argv,
             "cwd": os.getcwd(),
@@ -255,7 +228,7 @@ class RunDir:
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "python": sys.executable,
         }
-        atomic_write_text(self.path / "meta.json", json.dumps(meta, indent=2))
+        atomic_write(self.path / "meta.json", json.dumps(meta, indent=2))
         return self
 
     @classmethod
@@ -344,7 +317,7 @@ class RunDir:
         csv.writer(header).writerow(fields)
         lines = self._metrics_lines.lines(rows, fmt, context=tuple(fields))
         text = header.getvalue() + "".join(lines)
-        atomic_write_text(self.path / "metrics.csv", text, durable=False)
+        atomic_write(self.path / "metrics.csv", text, durable=False)
 
     def read_metrics(self) -> list[dict[str, str]]:
         path = self.path / "metrics.csv"
@@ -363,7 +336,7 @@ class RunDir:
         lines = self._update_lines.lines(
             list(updates), lambda u: json.dumps(u, default=_json_default) + "\n"
         )
-        atomic_write_text(self.path / "updates.jsonl", "".join(lines), durable=False)
+        atomic_write(self.path / "updates.jsonl", "".join(lines), durable=False)
 
     # -- checkpoints ----------------------------------------------------------------------------
 
@@ -384,7 +357,7 @@ class RunDir:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        atomic_write_text(self.checkpoints / "LATEST", name, durable=False)
+        atomic_write(self.checkpoints / "LATEST", name, durable=False)
         for old in self._checkpoint_dirs()[:-KEEP_CHECKPOINTS]:
             shutil.rmtree(old, ignore_errors=True)
         self.remove_temporaries()
@@ -483,7 +456,7 @@ class RunDir:
         return state
 
     def mark_complete(self) -> None:
-        atomic_write_text(self.path / "COMPLETE", time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        atomic_write(self.path / "COMPLETE", time.strftime("%Y-%m-%dT%H:%M:%S%z"))
 
 
 def is_sprl_folder(path: Path) -> bool:

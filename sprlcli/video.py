@@ -8,16 +8,14 @@ under the name asked for.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sprlcli.atomic import AtomicPath
 from sprlcli.errors import ConfigError
-from sprlcli.particles_io import umask_mode
 
 if TYPE_CHECKING:  # imageio is the optional video extra, imported on first use
     from imageio.core.format import Format
@@ -54,11 +52,9 @@ class VideoWriter:
         self.path = Path(path)
         self.fps = float(fps)
         self.frames = 0
-        fd, tmp = tempfile.mkstemp(
-            dir=self.path.parent, prefix=f".{self.path.stem}.", suffix=self.path.suffix
-        )
-        os.close(fd)
-        self._tmp = Path(tmp)
+        # The suffix: imageio picks the format by the file name's extension.
+        self._file = AtomicPath(self.path, suffix=self.path.suffix)
+        self._tmp = self._file.tmp
         self._writer: Format.Writer | None = None
 
     def _open(self) -> Format.Writer:
@@ -89,7 +85,6 @@ class VideoWriter:
             if self._writer is not None:
                 self._writer.close()
             if exc_type is None and self.frames:
-                os.chmod(self._tmp, umask_mode())  # mkstemp made it private (0600)
-                os.replace(self._tmp, self.path)
+                self._file.commit()
         finally:
-            self._tmp.unlink(missing_ok=True)
+            self._file.discard()  # nothing left once committed
