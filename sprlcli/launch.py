@@ -27,8 +27,9 @@ Thread counts: every worker runs with OMP / MKL / OpenBLAS / torch threads = 1 (
 environment the workers inherit, before they import numpy or torch), so ``--jobs N`` uses N
 cores.
 
-Progress: the launcher polls each run directory about once a second (``checkpoints/LATEST``
-names the last finished iteration) rather than receiving events from the workers. Polling
+Progress: the launcher polls each run directory about once a second
+(:meth:`RunDir.iterations_done`: the iteration of its newest whole checkpoint) rather than
+receiving events from the workers. Polling
 works unchanged for the process pool and for Ray tasks on a shared filesystem, costs one
 small file read per running run, and needs no queue that could block a worker; its
 resolution is one iteration (one checkpoint), which is what ETA needs.
@@ -145,8 +146,7 @@ def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dic
     from sprlcli import config as cfgmod
     from sprlcli.errors import Interrupted
     from sprlcli.progress import LineLog, budget_line
-    from sprlcli.resume import record_resume
-    from sprlcli.runs import RunDir
+    from sprlcli.runs import RunDir, RunState
     from sprlcli.training import Session, train
 
     path = Path(task["path"])
@@ -164,8 +164,7 @@ def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dic
         cfg = cfgmod.RunConfig.model_validate(task["config"])
         path.mkdir(parents=True, exist_ok=True)
         run.lock()
-        ckpt = run.latest_checkpoint() if run.config_path.exists() else None
-        resumed = ckpt is not None
+        resumed = run.state() is RunState.RESUME
         if not resumed:
             # Nothing worth keeping: start from scratch (this also clears an old log).
             run.reset(cfg, argv)
@@ -182,7 +181,7 @@ def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dic
                 if resumed:
                     session.restore(run)
                     run.remove_temporaries()
-                    record_resume(run, argv, session.iteration)
+                    run.record_resume(argv, session.iteration)
                 print(budget_line(cfg, session.iteration), flush=True)
                 # One line per finished iteration, so `tail -f log.txt` follows a slow run.
                 train(cfg, run, session=session, on_event=LineLog().event, stop=stop)
@@ -259,15 +258,6 @@ def _worker_main(conn: Any, run: Callable[..., dict[str, Any]]) -> None:
 # --------------------------------------------------------------------------- progress state
 
 
-def iterations_done(path: Path) -> int:
-    """Finished iterations of a run, from its checkpoint pointer (0 when none)."""
-    try:
-        name = (path / "checkpoints" / "LATEST").read_text().strip()
-        return int(name.rsplit("_", 1)[-1])
-    except (OSError, ValueError):
-        return 0
-
-
 @dataclass
 class LaunchState:
     """What the progress view shows; updated by the launcher's polling loop."""
@@ -309,11 +299,13 @@ class LaunchState:
         return new / elapsed if elapsed > 0 else 0.0
 
     def poll(self) -> None:
+        from sprlcli.runs import RunDir
+
         for t in self.tasks:
             if t.run_id in self.results and self.results[t.run_id].status in DONE:
                 self.steps_done[t.run_id] = t.total_steps
             else:
-                it = iterations_done(Path(t.path))
+                it = RunDir(Path(t.path)).iterations_done()
                 self.steps_done[t.run_id] = min(
                     t.total_steps, it * self.steps_per_iteration[t.run_id]
                 )

@@ -45,17 +45,11 @@ class Interrupted(SprlError):
 
 def _run_state(path: Path) -> tuple[str, int]:
     """('complete' | 'resume' | 'restart' | 'new', finished iterations)."""
-    from sprlcli.launch import iterations_done
     from sprlcli.runs import RunDir
 
     run = RunDir(path)
-    if run.is_complete:
-        return "complete", iterations_done(path)
-    if run.config_path.exists() and run.latest_checkpoint() is not None:
-        return "resume", iterations_done(path)
-    if path.exists():
-        return "restart", 0
-    return "new", 0
+    state = run.state()
+    return str(state), run.iterations_done() if state in ("complete", "resume") else 0
 
 
 def _first_difference(a: Any, b: Any, prefix: str = "") -> str:

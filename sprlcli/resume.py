@@ -14,15 +14,10 @@ statistically equivalent continuation, not a bit-identical one.
 
 from __future__ import annotations
 
-import json
-import shutil
-import time
-
 from sprlcli import config as cfgmod
-from sprlcli.atomic import atomic_write
 from sprlcli.config import RunConfig
 from sprlcli.errors import ConfigError
-from sprlcli.runs import RunDir, package_versions
+from sprlcli.runs import RunDir
 from sprlcli.training import Session
 
 
@@ -71,29 +66,8 @@ def _prepare_locked(
     session.restore(run)
     # All checks passed: now the run directory may change.
     if iterations is not None:
-        atomic_write(run.config_path, cfgmod.to_yaml(cfg))
-    (run.path / "COMPLETE").unlink(missing_ok=True)
-    shutil.rmtree(run.final_model.parent, ignore_errors=True)
+        run.write_config(cfg)
+    run.reopen()
     run.remove_temporaries()
-    record_resume(run, argv, done)
+    run.record_resume(argv, done)
     return run, cfg, session
-
-
-def record_resume(run: RunDir, argv: list[str], done: int) -> None:
-    """Append this resume (command, iteration, package versions and changes) to meta.json."""
-    meta_path = run.path / "meta.json"
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, json.JSONDecodeError):
-        meta = {}
-    versions = package_versions()
-    entry = {
-        "command": argv,
-        "from_iteration": done,
-        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "versions": versions,
-    }
-    changed = {k: (meta.get("versions", {}).get(k), v) for k, v in versions.items()}
-    entry["versions_changed"] = {k: list(v) for k, v in changed.items() if v[0] not in (None, v[1])}
-    meta.setdefault("resumes", []).append(entry)
-    atomic_write(meta_path, json.dumps(meta, indent=2))

@@ -39,6 +39,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterable
+from enum import StrEnum
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -71,6 +72,24 @@ KEEP_CHECKPOINTS = 2
 CHECKPOINT_NAME = re.compile(r"iter_\d{5,}")
 # What every checkpoint's state.pkl holds (Session.state); anything else is not a checkpoint.
 STATE_KEYS = ("iteration", "curriculum", "rows", "updates", "torch_rng", "env_steps")
+
+
+class RunState(StrEnum):
+    """What a run directory needs next (:meth:`RunDir.state`), or what a plan decided for it.
+
+    A folder on disk is ``complete`` (it has COMPLETE), ``resume`` (a config and a whole
+    checkpoint: continue from it), ``restart`` (it exists, but holds nothing to continue from:
+    killed before its first checkpoint) or ``new``. A plan of ``sprl reproduce``
+    (:mod:`sprlcli.experiment`) may also say ``missing`` (a plugin it needs is not installed)
+    or, in a dry run of ``--with``, ``reuse`` (a base experiment's complete run would be linked).
+    """
+
+    COMPLETE = "complete"
+    RESUME = "resume"
+    RESTART = "restart"
+    NEW = "new"
+    MISSING = "missing"
+    REUSE = "reuse"
 
 
 def package_versions() -> dict[str, str]:
@@ -218,7 +237,7 @@ class RunDir:
         return self._populate(cfg, argv)
 
     def _populate(self, cfg: RunConfig, argv: list[str]) -> RunDir:
-        atomic_write(self.config_path, to_yaml(cfg))
+        self.write_config(cfg)
         meta = {
             "command": argv,
             "cwd": os.getcwd(),
@@ -228,7 +247,7 @@ class RunDir:
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "python": sys.executable,
         }
-        atomic_write(self.path / "meta.json", json.dumps(meta, indent=2))
+        atomic_write(self.meta_path, json.dumps(meta, indent=2))
         return self
 
     @classmethod
@@ -247,6 +266,10 @@ class RunDir:
                 "that `sprl train` wrote. Start the run again with --overwrite."
             )
         return validate(raw, str(self.config_path))
+
+    def write_config(self, cfg: RunConfig) -> None:
+        """Store the resolved config (a new run, or a resume that extends it)."""
+        atomic_write(self.config_path, to_yaml(cfg))
 
     # -- locking --------------------------------------------------------------------------------
 
@@ -287,12 +310,63 @@ class RunDir:
         return self.path / "checkpoints"
 
     @property
+    def meta_path(self) -> Path:
+        return self.path / "meta.json"
+
+    @property
     def final_model(self) -> Path:
         return self.path / "final" / "model.zip"
 
     @property
+    def complete_marker(self) -> Path:
+        return self.path / "COMPLETE"
+
+    @property
     def is_complete(self) -> bool:
-        return (self.path / "COMPLETE").exists()
+        return self.complete_marker.exists()
+
+    # -- state ----------------------------------------------------------------------------------
+
+    def iterations_done(self) -> int:
+        """Finished iterations: those of the checkpoint a resume would continue from
+        (:meth:`latest_checkpoint`, so a broken LATEST falls back as resume does); 0 without one.
+        """
+        ckpt = self.latest_checkpoint()
+        return int(ckpt.name.removeprefix("iter_")) if ckpt is not None else 0
+
+    def state(self) -> RunState:
+        """``complete``, ``resume`` (a config and a checkpoint to continue from), ``restart``
+        (the folder exists, with nothing to continue from) or ``new`` (no folder)."""
+        if self.is_complete:
+            return RunState.COMPLETE
+        if self.config_path.exists() and self.latest_checkpoint() is not None:
+            return RunState.RESUME
+        return RunState.RESTART if self.path.exists() else RunState.NEW
+
+    def reopen(self) -> None:
+        """A run about to continue is not complete: drop COMPLETE and its (stale) final model."""
+        self.complete_marker.unlink(missing_ok=True)
+        shutil.rmtree(self.final_model.parent, ignore_errors=True)
+
+    def record_resume(self, argv: list[str], done: int) -> None:
+        """Append this resume (command, iteration, package versions and changes) to meta.json."""
+        try:
+            meta = json.loads(self.meta_path.read_text())
+        except (OSError, json.JSONDecodeError):
+            meta = {}
+        versions = package_versions()
+        entry = {
+            "command": argv,
+            "from_iteration": done,
+            "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "versions": versions,
+        }
+        changed = {k: (meta.get("versions", {}).get(k), v) for k, v in versions.items()}
+        entry["versions_changed"] = {
+            k: list(v) for k, v in changed.items() if v[0] not in (None, v[1])
+        }
+        meta.setdefault("resumes", []).append(entry)
+        atomic_write(self.meta_path, json.dumps(meta, indent=2))
 
     def snapshot_path(self, iteration: int) -> Path:
         return self.path / "snapshots" / f"iter_{iteration:05d}.npz"
@@ -456,7 +530,7 @@ class RunDir:
         return state
 
     def mark_complete(self) -> None:
-        atomic_write(self.path / "COMPLETE", time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        atomic_write(self.complete_marker, time.strftime("%Y-%m-%dT%H:%M:%S%z"))
 
 
 def is_sprl_folder(path: Path) -> bool:

@@ -8,7 +8,7 @@ import json
 
 import numpy as np
 
-from sprlcli.runs import LineCache, RunDir, _json_default
+from sprlcli.runs import LineCache, RunDir, RunState, _json_default
 
 
 def _read(path):
@@ -67,3 +67,31 @@ def test_line_cache_formats_only_new_or_grown_items():
     assert len(calls) == 4
     cache.lines(items, fmt, context="other header")
     assert len(calls) == 7
+
+
+def _checkpoint(run: RunDir, iteration: int) -> None:
+    folder = run.checkpoints / f"iter_{iteration:05d}"
+    folder.mkdir(parents=True)
+    (folder / "state.pkl").write_bytes(b"")
+    (folder / "agent.zip").write_bytes(b"")
+
+
+def test_state_and_iterations_done_follow_the_checkpoint_resume_would_use(tmp_path):
+    run = RunDir(tmp_path / "run")
+    assert (run.state(), run.iterations_done()) == (RunState.NEW, 0)
+    run.path.mkdir()
+    assert (run.state(), run.iterations_done()) == (RunState.RESTART, 0)
+    run.config_path.write_text("{}")
+    _checkpoint(run, 3)
+    _checkpoint(run, 4)
+    # No LATEST (a kill between the rename and the pointer), then a garbage one: both fall back
+    # to the newest whole checkpoint, as resume does, never to iteration 0.
+    assert (run.state(), run.iterations_done()) == (RunState.RESUME, 4)
+    (run.checkpoints / "LATEST").write_text("garbage")
+    assert RunDir(run.path).iterations_done() == 4
+    (run.checkpoints / "LATEST").write_text("iter_00003")
+    assert RunDir(run.path).iterations_done() == 3
+    run.mark_complete()
+    assert run.state() is RunState.COMPLETE
+    run.reopen()
+    assert run.state() is RunState.RESUME
