@@ -27,7 +27,10 @@ from typing import Any
 import yaml
 
 from sprlcli import config as cfgmod
+from sprlcli.config import RunConfig
 from sprlcli.errors import ConfigError
+from sprlcli.experiment import EXPERIMENT_FILE, ExperimentDir, Plan
+from sprlcli.runs import RunDir, RunState
 from sprlcli.specs import ClaimSpec, Spec, check_spec
 
 
@@ -168,13 +171,8 @@ def spec_yaml(spec: Spec) -> str:
 # --------------------------------------------------------------------------- reusing runs
 
 
-def default_base(spec_name: str, profile: str) -> Path:
-    """Where ``sprl reproduce SPEC --profile PROFILE`` puts its experiment by default."""
-    return Path("experiments") / f"{spec_name}-{profile}"
-
-
-def _same_config(run_path: Path, cfg: Any) -> bool:
-    stored = cfgmod.validate(cfgmod.load_yaml(run_path / "config.yaml"), str(run_path))
+def _same_config(run_path: Path, cfg: RunConfig) -> bool:
+    stored = RunDir(run_path).read_config()
     return stored.model_dump(mode="json") == cfg.model_dump(mode="json")
 
 
@@ -189,31 +187,28 @@ def _link(path: Path, target: Path) -> None:
     os.symlink(os.path.relpath(target.resolve(), path.parent.resolve()), path)
 
 
-def reuse_base_runs(
-    plan: dict[str, Any], base: Path, additions: list[str], dry_run: bool
-) -> list[str]:
+def reuse_base_runs(plan: Plan, base: Path, additions: list[str], dry_run: bool) -> list[str]:
     """Link the complete runs of ``base`` whose resolved config equals what ``plan`` asks for.
 
     Only runs of the spec's own curricula that this folder would start from scratch are
     considered. Linked runs count as complete; the ids of the reused runs are returned (with
     ``dry_run`` nothing is linked and their state reads 'reuse').
     """
-    from sprlcli.runs import RunDir
-
-    base = Path(base)
-    reused = []
-    if base.resolve() == Path(plan["exp"]).resolve():
+    base_dir = ExperimentDir(base)
+    reused: list[str] = []
+    if base_dir.path.resolve() == plan.folder.path.resolve():
         return reused
-    for it in plan["items"]:
-        run = it["run"]
-        if run.curriculum in additions or it["state"] not in ("new", "restart"):
+    for planned in plan.runs:
+        run, cfg = planned.run, planned.cfg
+        if run.curriculum in additions or planned.state not in (RunState.NEW, RunState.RESTART):
             continue
-        source = base / "runs" / run.run_id
-        if not RunDir(source).is_complete or not _same_config(source, it["cfg"]):
+        source = base_dir.run_path(run.run_id)
+        if cfg is None or not RunDir(source).is_complete or not _same_config(source, cfg):
             continue
         if not dry_run:
-            _link(Path(it["path"]), source)
-        it.update(state="reuse" if dry_run else "complete", done=it["cfg"].train.iterations)
+            _link(planned.path, source)
+        planned.state = RunState.REUSE if dry_run else RunState.COMPLETE
+        planned.done = cfg.train.iterations
         reused.append(run.run_id)
     return reused
 
@@ -221,10 +216,10 @@ def reuse_base_runs(
 def check_base(base: Path | None, default: Path) -> Path | None:
     """The base experiment folder: ``base`` (which must be one) or ``default`` if it is one."""
     if base is None:
-        return default if (default / "experiment.json").is_file() else None
-    if not (Path(base) / "experiment.json").is_file():
+        return default if ExperimentDir(default).is_experiment else None
+    if not ExperimentDir(base).is_experiment:
         raise ConfigError(
-            f"--base {base} is not an experiment folder (no experiment.json); give the folder "
+            f"--base {base} is not an experiment folder (no {EXPERIMENT_FILE}); give the folder "
             "of an earlier `sprl reproduce`."
         )
     return Path(base)

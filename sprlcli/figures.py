@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from matplotlib.typing import RcKeyType
 
     from sprlcli.api import EnvPlugin
-    from sprlcli.report import Experiment, RunRecord
+    from sprlcli.experiment import Experiment, RunRecord
 
 # Colour-blind-safe (Okabe-Ito and Tol) colours, one per bundled curriculum. The self-paced
 # family gets the strong ones; the baselines the muted ones.

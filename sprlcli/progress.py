@@ -1,4 +1,5 @@
-"""What ``sprl train`` shows while it runs, all on stderr (stdout is for data and ``--json``).
+"""What ``sprl train`` and ``sprl reproduce`` show while they run, all on stderr (stdout is
+for data and ``--json``).
 
 * :func:`budget_line`: the first line, with the resolved budget (iterations x env steps), so
   a default never runs silently (``--steps-per-iteration 1000`` alone still means 200
@@ -10,7 +11,8 @@
   per finished iteration.
 
 Both receive the events of :func:`sprlcli.training.train` (``start``, ``steps``, ``phase``,
-``iteration``, ``done``).
+``iteration``, ``done``). :class:`ExperimentProgress` is ``sprl reproduce``'s one line for the
+whole experiment, updated from the launcher's polling state.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, Self, TextIO
 
 from rich.console import Console
 from rich.progress import (
@@ -31,6 +33,9 @@ from rich.progress import (
     TimeElapsedColumn,
 )
 from rich.text import Text
+
+if TYPE_CHECKING:
+    from sprlcli.launch import LaunchState
 
 
 def budget_line(cfg: Any, done: int = 0) -> str:
@@ -176,13 +181,31 @@ class _EtaColumn(ProgressColumn):
         return Text(f"ETA {format_duration(eta.remaining() if eta else None)}")
 
 
-class TrainProgress:
+class _Bar:
+    """A rich ``Progress`` of ``columns`` on ``console``, shown while used as a context manager
+    (``enabled`` False: shows nothing)."""
+
+    def __init__(self, console: Console, enabled: bool, *columns: str | ProgressColumn) -> None:
+        self.enabled = enabled
+        self.progress = Progress(*columns, console=console, disable=not enabled)
+        self.task: TaskID | None = None
+
+    def __enter__(self) -> Self:
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.progress.__exit__(*exc)
+
+
+class TrainProgress(_Bar):
     """A rich bar on a terminal: phase, env steps, iteration, last J, elapsed and ETA."""
 
     def __init__(self, console: Console, enabled: bool = True) -> None:
-        self.enabled = enabled
         self.eta: Eta | None = None
-        self.progress = Progress(
+        super().__init__(
+            console,
+            enabled,
             TextColumn("[bold]{task.description:<19}"),
             BarColumn(),
             TextColumn("it {task.fields[it]}"),
@@ -191,17 +214,7 @@ class TrainProgress:
             TextColumn("elapsed"),
             TimeElapsedColumn(),
             _EtaColumn(self),
-            console=console,
-            disable=not enabled,
         )
-        self.task: TaskID | None = None
-
-    def __enter__(self) -> TrainProgress:
-        self.progress.__enter__()
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.progress.__exit__(*exc)
 
     def event(self, kind: str, data: dict[str, Any]) -> None:
         if not self.enabled:
@@ -241,3 +254,42 @@ class TrainProgress:
 def make_display(console: Console, bar: bool) -> TrainProgress | LineLog:
     """The bar on a terminal (``bar``), else one line per iteration on stderr."""
     return TrainProgress(console) if bar else LineLog()
+
+
+class ExperimentProgress(_Bar):
+    """``sprl reproduce``'s line: env steps, runs done / running / failed, speed and ETA.
+
+    :meth:`update` takes the launcher's :class:`sprlcli.launch.LaunchState` at every poll.
+    """
+
+    def __init__(self, console: Console, enabled: bool) -> None:
+        super().__init__(
+            console,
+            enabled,
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.fields[runs]}"),
+            TextColumn("{task.fields[speed]}"),
+            TimeElapsedColumn(),
+            TextColumn("ETA {task.fields[eta]}"),
+        )
+
+    def update(self, state: LaunchState) -> None:
+        if not self.enabled:
+            return
+        if self.task is None:
+            self.task = self.progress.add_task(
+                "experiment", total=state.total_steps, runs="", speed="", eta="?"
+            )
+        c = state.counts()
+        sps = state.steps_per_second()
+        remaining = state.total_steps - state.completed_steps
+        eta = time.strftime("%H:%M:%S", time.gmtime(remaining / sps)) if sps > 0 else "?"
+        self.progress.update(
+            self.task,
+            completed=state.completed_steps,
+            runs=f"runs {c['done']}/{c['total']} done, {c['running']} running, "
+            f"{c['failed']} failed",
+            speed=f"{sps:,.0f} steps/s",
+            eta=eta,
+        )

@@ -20,17 +20,15 @@ import hashlib
 import io
 import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sprlcli.errors import ConfigError, excerpt
-from sprlcli.specs import ClaimSpec, Spec
+from sprlcli.errors import ConfigError
+from sprlcli.experiment import EXPERIMENT_FILE, SPEC_COPY, Experiment
+from sprlcli.specs import ClaimSpec
 
-EXPERIMENT_FILE = "experiment.json"
-SPEC_COPY = "spec.yaml"
 TEST_NAMES = {
     "welch": "one-sided Welch t-test (scipy.stats.ttest_ind, equal_var=False)",
     "ttest_1samp": "one-sided one-sample t-test (scipy.stats.ttest_1samp)",
@@ -183,104 +181,6 @@ def check_claim(claim: ClaimSpec, a: list[float], b: list[float] | None = None) 
         passed = abs(float(np.mean(xa)) - float(claim.value)) <= float(claim.tol)
     out["status"] = "pass" if passed else "fail"
     return out
-
-
-# --------------------------------------------------------------------------- the experiment
-
-
-@dataclass
-class RunRecord:
-    run_id: str
-    target: str
-    curriculum: str
-    seed: int
-    path: Path
-    complete: bool
-    rows: list[dict[str, str]] = field(default_factory=list)
-
-
-@dataclass
-class Experiment:
-    path: Path
-    spec: Spec
-    profile: str
-    runs: list[RunRecord]
-    meta: dict[str, Any]
-
-    @property
-    def enforce_claims(self) -> bool:
-        prof = self.spec.profiles.get(self.profile)
-        return prof.enforce_claims if prof else True
-
-
-def read_experiment_json(path: Path) -> dict[str, Any]:
-    """The experiment record, or a ConfigError naming the file if it is not valid JSON."""
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:  # ValueError: JSON and UTF-8 decoding errors
-        raise ConfigError(
-            f"{path} cannot be read ({excerpt(str(exc))}); it is written by `sprl reproduce` "
-            "and can be recreated by running the same command again."
-        ) from None
-    if not isinstance(meta, dict) or not isinstance(meta.get("runs", []), list):
-        raise ConfigError(f"{path} is not an experiment record (expected a mapping with 'runs').")
-    return meta
-
-
-def load_experiment(exp_dir: Path) -> Experiment:
-    from sprlcli.runs import RunDir
-    from sprlcli.specs import load_spec
-
-    exp_dir = Path(exp_dir)
-    meta_path = exp_dir / EXPERIMENT_FILE
-    if not meta_path.exists():
-        raise ConfigError(
-            f"{exp_dir} is not an experiment folder (no {EXPERIMENT_FILE}); "
-            "`sprl reproduce` writes one."
-        )
-    meta = read_experiment_json(meta_path)
-    spec = load_spec(exp_dir / SPEC_COPY)
-    runs = []
-    for r in meta["runs"]:
-        try:
-            run_id, target, curriculum = str(r["run_id"]), str(r["target"]), str(r["curriculum"])
-            seed = int(r["seed"])
-        except (KeyError, TypeError, ValueError):
-            raise ConfigError(
-                f"{meta_path}: the run entry {excerpt(r)} lacks run_id, target, curriculum or "
-                "an integer seed; `sprl reproduce` writes this file."
-            ) from None
-        path = confined_run_path(exp_dir, r.get("path"), meta_path)
-        run = RunDir(path)
-        runs.append(
-            RunRecord(run_id, target, curriculum, seed, path, run.is_complete, run.read_metrics())
-        )
-    if not isinstance(meta.get("profile"), str):
-        raise ConfigError(f"{meta_path} names no profile; `sprl reproduce` writes this file.")
-    return Experiment(exp_dir, spec, meta["profile"], runs, meta)
-
-
-def confined_run_path(exp_dir: Path, raw: Any, meta_path: Path) -> Path:
-    """``exp_dir / raw`` if ``raw`` is a relative path that stays inside ``exp_dir``.
-
-    An experiment record names its runs relative to its folder; one naming ``../other`` or
-    ``/abs`` would make the report read (and average) another experiment's files. The run
-    folder itself may be a symlink: ``sprl reproduce --with`` links a base experiment's
-    complete runs so (:func:`sprlcli.benchmark.reuse_base_runs`); the folders above it may not.
-    """
-    rel = Path(str(raw)) if isinstance(raw, str) and raw else None
-    inside = rel is not None and not rel.is_absolute() and ".." not in rel.parts
-    if inside:
-        path = exp_dir / rel
-        root, parent = exp_dir.resolve(), path.parent.resolve()
-        inside = parent == root or root in parent.parents
-    if not inside:
-        raise ConfigError(
-            f"{meta_path} names the run path {excerpt(raw)}, which is not inside {exp_dir}; "
-            "run paths are relative to the experiment folder (runs/<target>/<curriculum>/"
-            "seed<n>)."
-        )
-    return path
 
 
 AGGREGATES = ("mean", "iqm")

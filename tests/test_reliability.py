@@ -439,7 +439,7 @@ def test_latest_cannot_point_outside_its_run(run_copy, tmp_path):
 def test_only_a_run_folder_itself_may_be_a_symlink_out_of_its_experiment(tmp_path):
     """`reproduce --with` links base runs in; a linked folder above a run still escapes."""
     from sprlcli.errors import ConfigError
-    from sprlcli.report import confined_run_path
+    from sprlcli.experiment import confined_run_path
 
     exp, other = tmp_path / "exp", tmp_path / "other"
     (exp / "runs").mkdir(parents=True)
