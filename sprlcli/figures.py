@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 
 from sprlcli.atomic import AtomicPath
+from sprlcli.runs import RunDir
 
 if TYPE_CHECKING:
     from matplotlib.typing import RcKeyType
@@ -138,7 +139,7 @@ def _save(plt: Any, fig: Any, stem: Path) -> list[Path]:
 
 def curve(runs: list[RunRecord], metric: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """(env steps, mean, s.e., seeds) of ``metric`` at every evaluated iteration."""
-    from sprlcli.report import mean_sem
+    from sprlcli.claims import mean_sem
 
     by_it: dict[int, list[tuple[float, float]]] = {}
     for r in runs:
@@ -228,16 +229,6 @@ def _extra_target_names(exp: Experiment) -> tuple[str, ...]:
 # --------------------------------------------------------------------------- context plots
 
 
-def _snapshots(run_path: Path) -> list[tuple[int, Path]]:
-    out = []
-    for f in sorted((run_path / "snapshots").glob("iter_*.npz")):
-        try:
-            out.append((int(f.stem.split("_")[1]), f))
-        except ValueError:
-            continue
-    return out
-
-
 def pick_iterations(available: list[int], k: int = 5) -> list[int]:
     """``k`` iterations spread evenly over ``available`` (first and last included)."""
     if len(available) <= k:
@@ -301,7 +292,7 @@ def plot_contexts(exp: Experiment, out_dir: Path, k: int = 5) -> list[Path]:
                     (r for r in exp.runs if r.target == t and r.curriculum == c),
                     key=lambda r: r.seed,
                 )
-                runs = [r for r in runs if _snapshots(r.path)]
+                runs = [r for r in runs if RunDir(r.path).snapshots()]
                 if not runs:
                     continue
                 run = runs[0]
@@ -319,7 +310,7 @@ def plot_contexts(exp: Experiment, out_dir: Path, k: int = 5) -> list[Path]:
 def _load_snapshots(run_path: Path, k: int) -> list[tuple[int, np.ndarray, np.ndarray | None]]:
     from sprlcli.particles_io import read_particles
 
-    snaps = dict(_snapshots(run_path))
+    snaps = dict(RunDir(run_path).snapshots())
     data = []
     for it in pick_iterations(sorted(snaps), k):
         ps = read_particles(snaps[it])

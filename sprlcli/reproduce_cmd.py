@@ -148,6 +148,7 @@ def reproduce(
     from sprlcli import report as rep
     from sprlcli.experiment import default_folder, plan
     from sprlcli.progress import ExperimentProgress
+    from sprlcli.report_render import render_tables
     from sprlcli.runs import RunState
 
     if base is not None and not with_:
@@ -217,13 +218,13 @@ def reproduce(
                 {
                     "experiment": str(exp),
                     "results": [r.as_dict() for r in results.values()],
-                    "report": report,
+                    "report": report.as_dict(),
                 },
                 indent=2,
             )
         )
     else:
-        rep.render_tables(report, out)
+        render_tables(report, out)
         for r in failed:
             err.print(f"[red]failed[/] {r.run_id}: {r.error} (log: {r.log})")
         if written:
@@ -233,9 +234,10 @@ def reproduce(
     if failed:
         return EXIT_RUNTIME
     missing = p.count(RunState.MISSING) > 0
-    if report["claims_enforced"] and report["complete"] and rep.claims_failed(report):
+    failed_claims = rep.claims_failed(report)
+    if failed_claims:
         if not json_out:
-            ids = ", ".join(f"{c['id']} ({c['target']})" for c in rep.claims_failed(report))
+            ids = ", ".join(f"{c.id} ({c.target})" for c in failed_claims)
             err.print(f"claims that failed: {ids}")
         return EXIT_CLAIM_FAILED
     if missing and not json_out:
@@ -284,6 +286,7 @@ def report(
     Exit 5 when the experiment is complete and an enforced claim failed, else 0.
     """
     from sprlcli import report as rep
+    from sprlcli import report_render as render
     from sprlcli.experiment import ExperimentDir
     from sprlcli.output import emit
 
@@ -307,18 +310,18 @@ def report(
     if not no_write and not rep.write_outputs(exp, result, plots=plots, force=write or bool(claim)):
         err.print(f"no run changed since the last report; its files in {exp_dir} are current.")
     if json_out:
-        emit(json.dumps(result, indent=2))
+        emit(json.dumps(result.as_dict(), indent=2))
     elif format_ == "md":
-        print(rep.render_markdown(result))
+        print(render.render_markdown(result))
     elif format_ == "csv":
-        print(rep.render_csv(result), end="")
+        print(render.render_csv(result), end="")
     else:
-        rep.render_tables(result, out)
-        if not result["complete"]:
+        render.render_tables(result, out)
+        if not result.complete:
             err.print(
-                f"{result['runs_complete']}/{result['runs']} runs complete; the numbers cover "
+                f"{result.runs_complete}/{result.runs} runs complete; the numbers cover "
                 "the evaluations written so far."
             )
-    if result["claims_enforced"] and result["complete"] and rep.claims_failed(result):
+    if rep.claims_failed(result):
         return EXIT_CLAIM_FAILED
     return 0

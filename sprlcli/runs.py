@@ -371,6 +371,16 @@ class RunDir:
     def snapshot_path(self, iteration: int) -> Path:
         return self.path / "snapshots" / f"iter_{iteration:05d}.npz"
 
+    def snapshots(self) -> list[tuple[int, Path]]:
+        """The curriculum snapshots written so far as (iteration, file), oldest first."""
+        found = []
+        for f in (self.path / "snapshots").glob("iter_*.npz"):
+            try:
+                found.append((int(f.stem.removeprefix("iter_")), f))
+            except ValueError:  # not a name this run writes
+                continue
+        return sorted(found)
+
     # -- metrics --------------------------------------------------------------------------------
 
     def write_metrics(self, rows: list[dict[str, Any]]) -> None:

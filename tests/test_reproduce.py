@@ -15,8 +15,8 @@ import pytest
 import yaml
 from scipy import stats
 
+from sprlcli.claims import check_claim, final_value, mean_sem
 from sprlcli.figures import pick_iterations
-from sprlcli.report import check_claim, final_value, mean_sem
 from sprlcli.specs import ClaimSpec
 
 TRAIN = {
@@ -319,7 +319,7 @@ def test_ray_launcher_on_a_local_instance(tmp_path, sprl):
 
 
 def test_iqm_is_the_mean_of_the_middle_half_and_its_interval_brackets_it():
-    from sprlcli.report import iqm, iqm_ci
+    from sprlcli.claims import iqm, iqm_ci
 
     x = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 100.0]  # the outlier and 0, 1 / 6 are trimmed
     assert iqm(np.array(x)) == pytest.approx(np.mean([2.0, 3.0, 4.0, 5.0]))
