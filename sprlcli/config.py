@@ -12,11 +12,20 @@ from __future__ import annotations
 
 import copy
 import re
+from collections.abc import Collection, Mapping
 from pathlib import Path
-from typing import Annotated, Any, get_args, get_origin
+from types import UnionType
+from typing import Annotated, Any, Union, get_args, get_origin
 
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+)
 
 from sprlcli import registry
 from sprlcli.errors import ConfigError, did_you_mean, excerpt
@@ -56,7 +65,38 @@ class PluginSection(_Strict):
     params: dict[str, Any] = Field(default_factory=dict)
 
 
+def check_device(value: str) -> str:
+    """``value`` if torch (or SB3's 'auto') accepts it as a device string, else ValueError."""
+    if _COMMON_DEVICE.fullmatch(value):
+        return value
+    import torch  # only for unusual device strings: keeps config loading light
+
+    try:
+        torch.device(value)
+    except (RuntimeError, ValueError):
+        raise ValueError(
+            f"unknown device {excerpt(value)}; use cpu, cuda, cuda:N, mps or auto"
+        ) from None
+    return value
+
+
+def _known_loggers(value: Any) -> Any:
+    from sprlcli.loggers import normalize  # lazy: loggers imports this module
+
+    return normalize(value)
+
+
+# The validation lives in the types, so the fields derived from TrainSection (train_fields)
+# carry it too.
+Device = Annotated[str, AfterValidator(check_device)]
+Loggers = Annotated[list[str], BeforeValidator(_known_loggers)]
+"""Logger names, ``csv`` first (a comma-separated string is accepted)."""
+
+
 class TrainSection(_Strict):
+    """A run's ``train`` section: its seed, budget and machinery (a reproduction spec's
+    ``train`` and profiles derive their fields from it, :func:`train_fields`)."""
+
     seed: Int = Field(0, ge=0, description="root of the seed tree (numpy needs it >= 0)")
     iterations: Int = Field(200, ge=1)
     steps_per_iteration: Int | None = Field(
@@ -73,38 +113,56 @@ class TrainSection(_Strict):
     eval_episodes: Int | None = Field(None, ge=1, description="None: the env protocol's")
     checkpoint_every: Int = Field(1, ge=1)
     threads: Int = Field(1, ge=1, description="torch intra-op threads")
-    device: str = Field("cpu", description="torch device of the agent: cpu, cuda, cuda:N, auto")
-    loggers: list[str] = Field(
+    device: Device = Field("cpu", description="torch device of the agent: cpu, cuda, cuda:N, auto")
+    loggers: Loggers = Field(
         default_factory=lambda: ["csv"],
         description="where metrics go: csv (metrics.csv, always written), tensorboard, wandb",
     )
 
-    @field_validator("loggers", mode="before")
-    @classmethod
-    def _known_loggers(cls, v: Any) -> Any:
-        from sprlcli.loggers import normalize
 
-        return normalize(v)
-
-    @field_validator("device")
-    @classmethod
-    def _known_device(cls, value: str) -> str:
-        return check_device(value)
+def _without_none(annotation: Any) -> Any:
+    """``X`` of ``X | None``; any other annotation as it is."""
+    if get_origin(annotation) in (Union, UnionType):
+        args = [a for a in get_args(annotation) if a is not type(None)]
+        if len(args) == 1:
+            return args[0]
+    return annotation
 
 
-def check_device(value: str) -> str:
-    """``value`` if torch (or SB3's 'auto') accepts it as a device string, else ValueError."""
-    if _COMMON_DEVICE.fullmatch(value):
-        return value
-    import torch  # only for unusual device strings: keeps config loading light
+def train_fields(
+    *,
+    pinned: Collection[str] = (),
+    defaults: Mapping[str, Any] | None = None,
+    optional: bool = False,
+) -> dict[str, Any]:
+    """TrainSection's fields but the seed, as ``pydantic.create_model`` takes them: the same
+    types, bounds, validators and descriptions, so a reproduction spec's ``train`` and its
+    profiles' overrides (:mod:`sprlcli.specs`) are checked exactly as a run config is.
 
-    try:
-        torch.device(value)
-    except (RuntimeError, ValueError):
-        raise ValueError(
-            f"unknown device {excerpt(value)}; use cpu, cuda, cuda:N, mps or auto"
-        ) from None
-    return value
+    ``pinned`` fields lose their default (a spec must state them), ``defaults`` replace
+    TrainSection's, and with ``optional`` every field defaults to None (not overridden).
+    """
+    defaults = defaults or {}
+    out: dict[str, Any] = {}
+    for name, f in TrainSection.model_fields.items():
+        if name == "seed":  # a spec's seeds are a list of its own (and a profile's)
+            continue
+        kind = _without_none(f.annotation)
+        typ = Annotated[(kind, *f.metadata)] if f.metadata else kind
+        nullable = kind is not f.annotation
+        if optional:
+            out[name] = (typ | None, Field(None, description=f.description))
+        elif name in pinned:
+            out[name] = (typ, Field(description=f.description))
+        else:
+            if name in defaults:
+                info = Field(defaults[name], description=f.description)
+            elif f.default_factory is not None:
+                info = Field(default_factory=f.default_factory, description=f.description)
+            else:
+                info = Field(f.default, description=f.description)
+            out[name] = (typ | None if nullable else typ, info)
+    return out
 
 
 class AgentSection(_Strict):

@@ -19,11 +19,27 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+    field_validator,
+    model_validator,
+)
 
-from sprlcli.config import Int, RunConfig, deep_merge, format_validation, load_yaml
+from sprlcli.config import (
+    Int,
+    RunConfig,
+    TrainSection,
+    deep_merge,
+    format_validation,
+    load_yaml,
+    train_fields,
+)
 from sprlcli.errors import ConfigError, UsageError, did_you_mean, excerpt
 
 REPRODUCTIONS_ENV = "SPRL_REPRODUCTIONS"
@@ -47,13 +63,6 @@ def _seed_list(v: Any) -> Any:
             raise ValueError(f"a seed count must be at most {MAX_SEEDS:,}")
         return list(range(v))
     return v
-
-
-def _logger_list(v: Any) -> list[str] | None:
-    """``csv`` first, known names only (``None``: a profile that keeps the spec's)."""
-    from sprlcli.loggers import normalize
-
-    return None if v is None else normalize(v)
 
 
 class EnvSpec(_Strict):
@@ -86,37 +95,35 @@ class AgentSpec(_Strict):
     params: dict[str, Any] = Field(default_factory=dict)
 
 
-class TrainSpec(_Strict):
-    """The budget of every run (RunConfig.train without the seed)."""
+# A spec's ``train`` is a run config's ``train`` (sprlcli.config.TrainSection: the same fields,
+# bounds and validators) without the seed, which is the spec's ``seeds``. Two differences:
+# the budget is pinned (a spec states it; no plugin default fills it in), and a spec that names
+# no n_envs runs 8 envs, as specs always have (a run config's default is the agent's, PPO's 16
+# or 32), so the runs, and the experiments, of every existing spec stay the same.
+PINNED_BUDGET = ("iterations", "steps_per_iteration", "n_offset", "eval_episodes")
+SPEC_N_ENVS = 8
 
-    iterations: Int = Field(ge=1)
-    steps_per_iteration: Int = Field(ge=1, description="n_step")
-    n_offset: Int = Field(ge=0)
-    n_envs: Int = Field(8, ge=1)
-    eval_every: Int = Field(5, ge=0)
-    eval_episodes: Int = Field(ge=1)
-    checkpoint_every: Int = Field(1, ge=1)
-    threads: Int = Field(1, ge=1)
-    device: str = "cpu"
-    loggers: list[str] = Field(
-        default_factory=lambda: ["csv"], description="csv (always), tensorboard, wandb"
+if TYPE_CHECKING:  # create_model's classes are opaque to a type checker; these have the fields
+    TrainSpec = TrainSection
+    _ProfileBudget = _Strict
+else:
+    TrainSpec = create_model(
+        "TrainSpec",
+        __base__=_Strict,
+        __module__=__name__,
+        __doc__="The budget of every run: RunConfig.train without the seed, the budget pinned.",
+        **train_fields(pinned=PINNED_BUDGET, defaults={"n_envs": SPEC_N_ENVS}),
+    )
+    _ProfileBudget = create_model(
+        "ProfileBudget", __base__=_Strict, __module__=__name__, **train_fields(optional=True)
     )
 
-    _loggers = field_validator("loggers", mode="before")(_logger_list)
 
-
-class ProfileSpec(_Strict):
-    """Overrides of the spec for a smaller (or the full) budget."""
+class ProfileSpec(_ProfileBudget):
+    """Overrides of the spec for a smaller (or the full) budget: any field of its ``train``
+    (None: the spec's), the seeds, and subsets of its curricula and targets."""
 
     description: str = ""
-    iterations: Int | None = Field(None, ge=1)
-    steps_per_iteration: Int | None = Field(None, ge=1)
-    n_offset: Int | None = Field(None, ge=0)
-    n_envs: Int | None = Field(None, ge=1)
-    eval_every: Int | None = Field(None, ge=0)
-    eval_episodes: Int | None = Field(None, ge=1)
-    checkpoint_every: Int | None = Field(None, ge=1)
-    loggers: list[str] | None = Field(None, description="replaces train.loggers")
     seeds: list[Int] | None = None
     curricula: list[str] | None = Field(None, description="subset of the spec's curricula")
     targets: list[str] | None = Field(None, description="subset of the spec's targets")
@@ -129,7 +136,6 @@ class ProfileSpec(_Strict):
     )
 
     _seeds = field_validator("seeds", mode="before")(_seed_list)
-    _loggers = field_validator("loggers", mode="before")(_logger_list)
 
 
 # The metric names sprlcli.evaluation reports (EvalResult.metrics) and the training rows carry.

@@ -93,6 +93,26 @@ def test_missing_and_nested_errors_have_paths(tmp_path):
     assert "profiles.smoke.iterationz: unknown key; did you mean 'iterations'?" in msg
 
 
+def test_train_and_profiles_are_checked_as_a_run_configs_train(tmp_path):
+    """A spec's train section is TrainSection's fields (its bounds and validators) minus the
+    seed; a spec that names no n_envs runs 8 envs, as specs always have."""
+    data = tiny_spec()
+    data["train"].update(device="gpu0", n_envs=2**20, seed=3)
+    data["profiles"]["smoke"].update(device="cpu:x", loggers="csv,nope")
+    with pytest.raises(ConfigError) as exc:
+        load_spec(write(tmp_path, data))
+    msg = exc.value.message
+    assert "train.device: unknown device 'gpu0'" in msg
+    assert "train.n_envs: Input should be less than or equal to 65536" in msg
+    assert "train.seed: unknown key" in msg
+    assert "profiles.smoke.device: unknown device 'cpu:x'" in msg
+    assert "profiles.smoke.loggers: unknown logger 'nope'" in msg
+    spec = load_spec(write(tmp_path, tiny_spec()))
+    assert spec.train.n_envs == 8 and spec.profiles["smoke"].n_envs is None
+    runs = expand(spec, "smoke")
+    assert runs[0].config.train.n_envs == 8 and runs[0].config.train.iterations == 1
+
+
 def test_claim_kind_needs_its_fields(tmp_path):
     data = tiny_spec(
         claims=[{"id": "x", "text": "t", "kind": "approx", "a": "random", "value": 1.0}]
