@@ -5,12 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from sprlcli.errors import ConfigError, did_you_mean, excerpt
-from sprlcli.evaluation import evaluate
+from sprlcli.errors import ConfigError, did_you_mean
+from sprlcli.evaluation import evaluate_targets, target_names
 from sprlcli.runs import RunDir
 from sprlcli.training import Session
+
+LOAD_HINT = "Evaluate a checkpoint instead with --checkpoint, or train the run again."
 
 
 def evaluate_run(
@@ -36,10 +36,10 @@ def evaluate_run(
         ckpt = run.latest_checkpoint()
         # A run that is not complete (e.g. being extended) has no current final model.
         if run.final_model.exists() and run.is_complete and not use_checkpoint:
-            _load(session, run.final_model)
+            session.load_agent(run.final_model, LOAD_HINT)
             model = "final model"
         elif ckpt is not None:
-            _load(session, ckpt / "agent.zip")
+            session.load_agent(ckpt / "agent.zip", LOAD_HINT)
             model = f"checkpoint {ckpt.name}"
         else:
             raise ConfigError(f"{run_dir} has no final model and no checkpoint to evaluate.")
@@ -53,35 +53,21 @@ def evaluate_run(
                 )
             names = [target]
         else:
-            names = [cfg.env.target, *[n for n in protocol.extra_targets if n != cfg.env.target]]
+            names = target_names(cfg.env.target, protocol)
         deterministic = protocol.deterministic and not stochastic
-        results: dict[str, Any] = {
+        found = evaluate_targets(
+            session.env,
+            lambda obs: session.agent.predict(obs, deterministic=deterministic),
+            names,
+            protocol,
+            (seed,),
+            episodes or cfg.train.eval_episodes,
+        )
+        return {
             "run_dir": str(run_dir),
             "model": model,
             "policy": "deterministic" if deterministic else "stochastic",
-            "targets": {},
+            "targets": {n: {**r.metrics(), "spread": r.spread()} for n, r in found.items()},
         }
-        for j, name in enumerate(names):
-            res = evaluate(
-                session.env,
-                lambda obs: session.agent.predict(obs, deterministic=deterministic),
-                targets[name],
-                protocol,
-                np.random.default_rng([seed, j]),
-                episodes=episodes or cfg.train.eval_episodes,
-            )
-            results["targets"][name] = {**res.metrics(), "spread": res.spread()}
-        return results
     finally:
         session.vec.close()
-
-
-def _load(session: Session, path: Path) -> None:
-    try:
-        session.agent.load(str(path))
-    except Exception as exc:  # truncated or foreign zip: name the file instead of crashing
-        raise ConfigError(
-            f"{path} cannot be loaded as the run's agent ({type(exc).__name__}: "
-            f"{excerpt(str(exc))}). Evaluate a checkpoint instead with --checkpoint, or train "
-            "the run again."
-        ) from None

@@ -8,7 +8,7 @@ return exceeds it (stump tracks' "% mastered", reported in [0, 1]).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,3 +128,31 @@ def evaluate(
     result = run_episodes(env, policy, contexts, seed=int(rng.integers(2**31)))
     result.mastery_threshold = protocol.mastery_threshold
     return result
+
+
+def target_names(run_target: str, protocol: EvalProtocol) -> list[str]:
+    """The targets a run is evaluated on: its own first, then the env's extra targets."""
+    return [run_target, *[n for n in protocol.extra_targets if n != run_target]]
+
+
+def evaluate_targets(
+    env: EnvPlugin,
+    policy: Callable[[np.ndarray], np.ndarray],
+    names: Sequence[str],
+    protocol: EvalProtocol,
+    seed: Sequence[int],
+    episodes: int | None = None,
+) -> dict[str, EvalResult]:
+    """:func:`evaluate` on each of the env's targets ``names``, in order.
+
+    The contexts of the j-th target come from ``default_rng([*seed, j])``, so evaluating one
+    target more or less never moves another's contexts (the loop seeds with its evaluation
+    stream and the iteration, ``sprl evaluate`` with ``--seed``).
+    """
+    targets = env.targets()
+    return {
+        name: evaluate(
+            env, policy, targets[name], protocol, np.random.default_rng([*seed, j]), episodes
+        )
+        for j, name in enumerate(names)
+    }

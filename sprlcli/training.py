@@ -19,6 +19,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numpy as np
@@ -35,7 +36,7 @@ from sprlcli.api import (
 )
 from sprlcli.config import RunConfig
 from sprlcli.errors import ConfigError, Interrupted, excerpt
-from sprlcli.evaluation import evaluate
+from sprlcli.evaluation import evaluate_targets, target_names
 from sprlcli.runs import RunDir, save_snapshot_npz
 from sprlcli.vecenv import CurriculumVecEnv
 
@@ -184,13 +185,7 @@ class Session:
         agent_file = ckpt / "agent.zip"
         if not agent_file.exists():
             raise ConfigError(f"checkpoint {ckpt} has no agent file {agent_file.name}.")
-        try:
-            self.agent.load(str(agent_file))
-        except Exception as exc:  # truncated or foreign zip: name the file instead of crashing
-            raise ConfigError(
-                f"checkpoint agent {agent_file} cannot be loaded ({type(exc).__name__}: "
-                f"{excerpt(str(exc))}). {run.older_checkpoint_hint(ckpt)}"
-            ) from None
+        self.load_agent(agent_file, run.older_checkpoint_hint(ckpt))
         self.curriculum.load_state_dict(state["curriculum"])
         self.rows = state["rows"]
         self.updates = state["updates"]
@@ -206,24 +201,32 @@ class Session:
     # -- one iteration --------------------------------------------------------------------------
 
     def evaluate_now(self) -> dict[str, float]:
+        """The metrics of an evaluation now: ``eval_<metric>`` on the run's target, then
+        ``eval_<target>_<metric>`` on each of the env's extra targets."""
         protocol = self.env.evaluation()
-        targets = self.env.targets()
-        primary = _resolved(self.cfg.env.target, "env.target")
-        names = [primary, *[n for n in protocol.extra_targets if n != primary]]
+        results = evaluate_targets(
+            self.env,
+            lambda obs: self.agent.predict(obs, deterministic=protocol.deterministic),
+            target_names(_resolved(self.cfg.env.target, "env.target"), protocol),
+            protocol,
+            (self.streams.evaluation, self.iteration),
+            self.cfg.train.eval_episodes,
+        )
         out: dict[str, float] = {}
-        for j, name in enumerate(names):
-            rng = np.random.default_rng([self.streams.evaluation, self.iteration, j])
-            res = evaluate(
-                self.env,
-                lambda obs: self.agent.predict(obs, deterministic=protocol.deterministic),
-                targets[name],
-                protocol,
-                rng,
-                episodes=self.cfg.train.eval_episodes,
-            )
+        for j, (name, res) in enumerate(results.items()):
             prefix = "eval_" if j == 0 else f"eval_{name}_"
             out.update({prefix + k: v for k, v in res.metrics().items()})
         return out
+
+    def load_agent(self, path: Path, hint: str) -> None:
+        """Load the agent's weights from ``path``; a file that does not load is a ConfigError
+        naming it, with ``hint`` (what to do instead)."""
+        try:
+            self.agent.load(str(path))
+        except Exception as exc:  # truncated or foreign zip: name the file instead of crashing
+            raise ConfigError(
+                f"agent {path} cannot be loaded ({type(exc).__name__}: {excerpt(str(exc))}). {hint}"
+            ) from None
 
     def run_iteration(
         self, callback: BaseCallback | None = None, on_event: Progress | None = None
