@@ -208,25 +208,25 @@ def train(
     """
     from sprlcli import config as cfgmod
     from sprlcli.progress import budget_line, make_display
-    from sprlcli.start import start_run
+    from sprlcli.start import resolve_config, run_flags, start_run
     from sprlcli.training import train as run_training
 
-    flags = {
-        "env.name": env,
-        "env.target": target,
-        "agent.name": agent,
-        "curriculum.name": curriculum,
-        "train.seed": seed,
-        "train.iterations": iterations,
-        "train.steps_per_iteration": steps_per_iteration,
-        "train.n_envs": n_envs,
-        "train.n_offset": n_offset,
-        "train.eval_every": eval_every,
-        "train.eval_episodes": eval_episodes,
-        "train.checkpoint_every": checkpoint_every,
-        "train.device": device,
-        "train.loggers": logger,
-    }
+    flags = run_flags(
+        env,
+        target,
+        agent,
+        curriculum,
+        seed=seed,
+        iterations=iterations,
+        steps_per_iteration=steps_per_iteration,
+        n_envs=n_envs,
+        n_offset=n_offset,
+        eval_every=eval_every,
+        eval_episodes=eval_episodes,
+        checkpoint_every=checkpoint_every,
+        device=device,
+        loggers=logger,
+    )
     if resume is not None:
         from sprlcli.resume import prepare_resume
 
@@ -249,10 +249,7 @@ def train(
                 emit(json.dumps({"run_dir": str(run.path), "final": _final_from_csv(run)}))
             return
     else:
-        file_data = cfgmod.load_yaml(config) if config else {}
-        where = f"{config}" if config else "the command line"
-        raw = cfgmod.build_raw(file_data, flags, set_ or [])
-        cfg = cfgmod.resolve(cfgmod.validate(raw, where), where)
+        cfg = resolve_config(config, flags, set_ or [], "the command line")
         if print_config:
             emit(cfgmod.to_yaml(cfg))
             return

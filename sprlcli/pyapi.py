@@ -140,26 +140,14 @@ def train(
     receives the loop's progress events. Ctrl-C stops the run with its last checkpoint kept
     (``sprl train --resume OUT`` continues it).
     """
-    from sprlcli.start import start_run
+    from sprlcli.start import resolve_config, run_flags, start_run
     from sprlcli.training import train as run_training
 
-    if isinstance(config, (str, Path)):
-        file_data = cfgmod.load_yaml(Path(config))
-        where = str(config)
-    else:
-        file_data = dict(config or {})
-        where = "sprl.train()"
     flags = {
-        "env.name": env,
-        "env.target": target,
-        "agent.name": agent,
-        "curriculum.name": curriculum,
-        "train.seed": seed,
-        "train.iterations": iterations,
+        **run_flags(env, target, agent, curriculum, seed=seed, iterations=iterations),
         **_overrides_to_flags(overrides),
     }
-    raw = cfgmod.build_raw(file_data, flags, list(set))
-    cfg = cfgmod.resolve(cfgmod.validate(raw, where), where)
+    cfg = resolve_config(config, flags, set, "sprl.train()")
     argv = ["sprl.train", *(f"{k}={v!r}" for k, v in flags.items() if v is not None)]
     run, session = start_run(cfg, Path(out) if out is not None else None, overwrite, argv)
     try:

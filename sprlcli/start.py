@@ -1,18 +1,53 @@
-"""Starting a new run from a resolved config: build the session, then the run directory.
+"""Starting a new run: resolve its config, build the session, then the run directory.
 
 ``sprl train`` and ``sprl.train`` both start runs here, so a run started from Python is the
-same as one started from the command line. The session is built before the run directory is
-created, so a config that fails to build (an env that cannot be constructed, an agent that
-refuses its parameters) leaves nothing on disk.
+same as one started from the command line: :func:`run_flags` and :func:`resolve_config` make
+the config the same way from a file, the named options and ``--set`` items, and
+:func:`start_run` builds the session before the run directory is created, so a config that
+fails to build (an env that cannot be constructed, an agent that refuses its parameters)
+leaves nothing on disk.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from sprlcli import config as cfgmod
 from sprlcli.config import RunConfig
 from sprlcli.runs import RunDir
+
+
+def run_flags(
+    env: str | None, target: str | None, agent: str | None, curriculum: str | None, **train: Any
+) -> dict[str, Any]:
+    """A new run's named options as dotted config paths (None: not given); ``train`` are
+    fields of the train section (``seed=0`` is ``train.seed``)."""
+    return {
+        "env.name": env,
+        "env.target": target,
+        "agent.name": agent,
+        "curriculum.name": curriculum,
+        **{f"train.{name}": value for name, value in train.items()},
+    }
+
+
+def resolve_config(
+    config: str | Path | Mapping[str, Any] | None,
+    flags: Mapping[str, Any],
+    sets: Sequence[str],
+    where: str,
+) -> RunConfig:
+    """The resolved config of a new run: ``config`` (a YAML file, or a mapping in the schema),
+    then ``flags`` (:func:`run_flags`), then ``--set`` items, validated and resolved against
+    the plugins. Errors name the file, or ``where`` when the config is not one."""
+    if isinstance(config, (str, Path)):
+        file_data, where = cfgmod.load_yaml(Path(config)), str(config)
+    else:
+        file_data = dict(config or {})
+    raw = cfgmod.build_raw(file_data, dict(flags), list(sets))
+    return cfgmod.resolve(cfgmod.validate(raw, where), where)
 
 
 def default_run_dir(cfg: RunConfig) -> Path:
