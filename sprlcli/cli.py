@@ -17,6 +17,8 @@ from rich.text import Text
 
 from sprlcli import __version__, registry
 from sprlcli.__main__ import INTERRUPTED_MESSAGE
+from sprlcli.barycenter_cmd import barycenter
+from sprlcli.enjoy_cmd import enjoy
 from sprlcli.errors import (
     EXIT_INTERRUPTED,
     ConfigError,
@@ -27,6 +29,7 @@ from sprlcli.errors import (
     UsageError,
 )
 from sprlcli.output import emit, json_guard
+from sprlcli.reproduce_cmd import report, reproduce
 
 EXIT_CODES_HELP = """Exit codes: 0 ok; 1 runtime failure; 2 usage; 3 config or input error;
 4 plugin error; 5 runs completed but a paper claim failed; 130 interrupted (the last
@@ -560,7 +563,8 @@ def render(
         list[float] | None, typer.Option(help="One context to draw (repeat per dimension).")
     ] = None,
     set_: Annotated[
-        list[str] | None, typer.Option("--set", help="Env parameter PATH=VALUE.")
+        list[str] | None,
+        typer.Option("--set", help="Env parameter PATH=VALUE (nested ones dotted; repeatable)."),
     ] = None,
     title: Annotated[str, typer.Option(help="Figure title.")] = "",
 ) -> None:
@@ -575,8 +579,16 @@ def render(
     raw: dict[str, Any] = {}
     for item in set_ or []:
         path, value = cfgmod.parse_set(item)
-        raw[path[-1]] = value
-    params = cfgmod.validate_params("envs", env, env_cls, raw, "--set")
+        # PATH is inside the env's params (nested ones dotted); `sprl train`'s spelling,
+        # env.PATH or env.params.PATH, means the same.
+        if path[0] == "env":
+            path = path[2:] if path[1:2] == ["params"] else path[1:]
+        if not path:
+            raise ConfigError(f"--set {item}: name an env parameter (PATH=VALUE).")
+        cfgmod.apply_set(raw, ["env", "params", *path], value)
+    params = cfgmod.validate_params(
+        "envs", env, env_cls, raw.get("env", {}).get("params", {}), "--set"
+    )
     plugin = env_cls(env_cls.Params.model_validate(params))
     dim = plugin.context_space.dim
     pts = None
@@ -604,27 +616,12 @@ def render(
     err.print(f"wrote {out_path}")
 
 
-def _register_optional_commands() -> None:
-    """Commands whose modules land separately (barycenter, reproduce, report, enjoy)."""
-    from sprlcli.enjoy_cmd import enjoy
-
-    app.command("enjoy")(json_guard(enjoy))
-    try:
-        from sprlcli.barycenter_cmd import barycenter
-    except ImportError:
-        pass
-    else:
-        app.command("barycenter")(json_guard(barycenter))
-    try:
-        from sprlcli.reproduce_cmd import report, reproduce
-    except ImportError:
-        pass
-    else:
-        app.command("reproduce")(json_guard(reproduce))
-        app.command("report")(json_guard(report))
-
-
-_register_optional_commands()
+# The commands of their own modules (imported at the top: an import error there fails every
+# command loudly rather than hiding one). Their bodies import the library, so --help is fast.
+app.command("enjoy")(json_guard(enjoy))
+app.command("barycenter")(json_guard(barycenter))
+app.command("reproduce")(json_guard(reproduce))
+app.command("report")(json_guard(report))
 
 
 # --------------------------------------------------------------------------- entry point

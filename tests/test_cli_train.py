@@ -260,3 +260,10 @@ def test_render_draws_a_run_snapshot(sprl, tmp_path):
     wrong = sprl("render", "point_mass", "--out", str(tmp_path / "w.png"), "--context", "1")
     assert wrong.returncode == 3 and "2-D contexts" in wrong.stderr
     assert not (tmp_path / "w.png").exists()
+
+
+def test_render_set_keeps_the_whole_parameter_path(sprl, tmp_path):
+    """--set a.b=1 names env parameter a.b, not b (it kept only the last segment)."""
+    res = sprl("render", "point_mass", "--out", str(tmp_path / "r.png"), "--set", "gates.b=1")
+    assert res.returncode == 3 and "env.params.gates: unknown parameter" in res.stderr
+    assert not (tmp_path / "r.png").exists()
