@@ -111,7 +111,7 @@ def draw_plot(
     if d == 1:
         lo = min(float(s.particles.min()) for s in sets)
         hi = max(float(s.particles.max()) for s in sets)
-        bins = np.linspace(lo, hi, 50)
+        bins = np.linspace(lo, hi, 50).tolist()
         for s, lab in zip(sets, labels, strict=True):
             ax.hist(
                 s.particles[:, 0], bins=bins, weights=s.weights, density=True, alpha=0.4, label=lab
@@ -180,12 +180,17 @@ def distances(
     out: list[float | None] = []
     for s, dist in zip(sets, known, strict=True):
         if dist is None:
-            kw = {"x_weights": res.weights, "y_weights": s.weights, "backend": backend}
-            kw.update(blur=blur, scaling=scaling)
-            if mode == "plan":
-                dist = float(np.sqrt(sot.transport(res.particles, s.particles, **kw).cost))
-            else:
-                dist = sot.w2(res.particles, s.particles, **kw)
+            solve = sot.transport if mode == "plan" else sot.w2
+            found = solve(
+                res.particles,
+                s.particles,
+                x_weights=res.weights,
+                y_weights=s.weights,
+                backend=backend,
+                blur=blur,
+                scaling=scaling,
+            )
+            dist = found if isinstance(found, float) else float(np.sqrt(found.cost))
         out.append(dist)
     return out
 
@@ -316,7 +321,7 @@ def barycenter(
         tb = time.perf_counter()
         res = sot.barycenter(
             [s.particles for s in sets],
-            w,
+            w.tolist(),
             set_weights=[s.weights for s in sets],
             n=n,
             rng=np.random.default_rng(seed),

@@ -114,13 +114,15 @@ def parse_claim(text: str, index: int, spec: Spec) -> ClaimSpec:
                 f"--claim '{text}': no target '{t}' in experiment '{spec.name}'. "
                 f"Allowed: {', '.join(known)}."
             )
-    return ClaimSpec(
-        id=f"asked-{index}",
-        text=f"{a} beats {b} (asked with --claim '{text.strip()}')",
-        kind="greater",
-        a=a,
-        b=b,
-        targets=targets,
+    return ClaimSpec.model_validate(
+        {
+            "id": f"asked-{index}",
+            "text": f"{a} beats {b} (asked with --claim '{text.strip()}')",
+            "kind": "greater",
+            "a": a,
+            "b": b,
+            "targets": targets,
+        }
     )
 
 

@@ -116,6 +116,13 @@ def iqm_ci(
     return point, float(lo), float(hi)
 
 
+def _needs(given: float | None, claim: ClaimSpec, name: str) -> float:
+    """A number the claim's kind needs (a validated ClaimSpec always has it)."""
+    if given is None:
+        raise ValueError(f"claim {claim.id}: a '{claim.kind}' claim needs {name}")
+    return float(given)
+
+
 def _degenerate_p(holds: bool) -> float:
     return 0.0 if holds else 1.0
 
@@ -166,13 +173,10 @@ def check_claim(claim: ClaimSpec, a: list[float], b: list[float] | None = None) 
         passed = significant if claim.kind == "greater" else not significant
         out["statistic"], out["p_value"] = None if math.isnan(t) else t, p
     elif claim.kind in ("above", "below"):
+        value = _needs(claim.value, claim, "value")
         alt = "greater" if claim.kind == "above" else "less"
         holds = (
-            (
-                float(np.mean(xa)) > claim.value
-                if claim.kind == "above"
-                else float(np.mean(xa)) < claim.value
-            )
+            (float(np.mean(xa)) > value if claim.kind == "above" else float(np.mean(xa)) < value)
             if len(xa)
             else False
         )
@@ -188,7 +192,7 @@ def check_claim(claim: ClaimSpec, a: list[float], b: list[float] | None = None) 
             if np.var(xa) == 0:
                 t, p = float("nan"), _degenerate_p(holds)
             else:
-                res = stats.ttest_1samp(xa, claim.value, alternative=alt)
+                res = stats.ttest_1samp(xa, value, alternative=alt)
                 t, p = float(res.statistic), float(res.pvalue)
             passed = p < claim.alpha
             out["statistic"], out["p_value"] = None if math.isnan(t) else t, p
@@ -196,6 +200,7 @@ def check_claim(claim: ClaimSpec, a: list[float], b: list[float] | None = None) 
         if not len(xa):
             out["reason"] = "no runs"
             return out
-        passed = abs(float(np.mean(xa)) - float(claim.value)) <= float(claim.tol)
+        value, tol = _needs(claim.value, claim, "value"), _needs(claim.tol, claim, "tol")
+        passed = abs(float(np.mean(xa)) - value) <= tol
     out["status"] = "pass" if passed else "fail"
     return out

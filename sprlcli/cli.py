@@ -6,7 +6,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, cast
 
 import click
 import numpy as np
@@ -31,6 +31,9 @@ from sprlcli.errors import (
 from sprlcli.output import emit, json_guard
 from sprlcli.reproduce_cmd import report, reproduce
 
+if TYPE_CHECKING:
+    from sprlcli.api import EnvPlugin
+
 EXIT_CODES_HELP = """Exit codes: 0 ok; 1 runtime failure; 2 usage; 3 config or input error;
 4 plugin error; 5 runs completed but a paper claim failed; 130 interrupted (the last
 checkpoint is kept; resume with --resume)."""
@@ -51,6 +54,7 @@ def _click_exceptions(name: str) -> tuple[type[BaseException], ...]:
 
 CLICK_USAGE_ERRORS = _click_exceptions("UsageError")
 CLICK_ABORTS = _click_exceptions("Abort")
+INTERRUPTS: tuple[type[BaseException], ...] = (*CLICK_ABORTS, KeyboardInterrupt)
 
 
 app = typer.Typer(
@@ -575,7 +579,7 @@ def render(
         raise ConfigError(f"--out {out_path}: sprl render writes PNG files (use a .png name).")
     if not out_path.parent.is_dir():
         raise ConfigError(f"--out {out_path}: the folder {out_path.parent} does not exist.")
-    env_cls = registry.load("envs", env)
+    env_cls = cast("type[EnvPlugin]", registry.load("envs", env))
     raw: dict[str, Any] = {}
     for item in set_ or []:
         path, value = cfgmod.parse_set(item)
@@ -635,9 +639,11 @@ def main(argv: list[str] | None = None) -> None:
     try:
         rv = app(args=args, prog_name="sprl", standalone_mode=False)
     except CLICK_USAGE_ERRORS as exc:
-        exc.show(file=sys.stderr)
+        # click's UsageError (from either copy of click) can show itself; _click_exceptions
+        # finds the classes at run time, so the type checker knows only that they are errors.
+        exc.show(file=sys.stderr)  # type: ignore[attr-defined]
         sys.exit(2)
-    except (*CLICK_ABORTS, KeyboardInterrupt):
+    except INTERRUPTS:
         err.print(INTERRUPTED_MESSAGE)
         sys.exit(EXIT_INTERRUPTED)
     except SprlError as exc:

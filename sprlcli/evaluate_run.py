@@ -53,6 +53,8 @@ def evaluate_run(
                 )
             names = [target]
         else:
+            if cfg.env.target is None:  # sprl train stores the resolved config: it names one
+                raise ConfigError(f"{run.config_path} names no env.target; train the run again.")
             names = target_names(cfg.env.target, protocol)
         deterministic = protocol.deterministic and not stochastic
         found = evaluate_targets(

@@ -82,9 +82,11 @@ class Plan:
         tasks = []
         for r in self.runs:
             if r.to_run and r.cfg is not None:
-                t = r.cfg.train
+                per_iteration = r.cfg.train.steps_per_iteration
+                if per_iteration is None:  # plan() resolves every config it runs
+                    raise ValueError(f"run {r.run.run_id}: its config is not resolved")
+                steps = r.cfg.train.iterations * per_iteration
                 config = r.cfg.model_dump(mode="json")
-                steps = t.iterations * t.steps_per_iteration
                 tasks.append(Task(r.run.run_id, str(r.path), config, steps, argv=list(argv)))
         return tasks
 
@@ -405,13 +407,14 @@ def confined_run_path(exp_dir: Path, raw: Any, meta_path: Path) -> Path:
     folder itself may be a symlink: ``sprl reproduce --with`` links a base experiment's
     complete runs so (:func:`sprlcli.benchmark.reuse_base_runs`); the folders above it may not.
     """
-    rel = Path(str(raw)) if isinstance(raw, str) and raw else None
-    inside = rel is not None and not rel.is_absolute() and ".." not in rel.parts
-    if inside:
-        path = exp_dir / rel
-        root, parent = exp_dir.resolve(), path.parent.resolve()
-        inside = parent == root or root in parent.parents
-    if not inside:
+    rel = Path(raw) if isinstance(raw, str) and raw else None
+    path = None
+    if rel is not None and not rel.is_absolute() and ".." not in rel.parts:
+        candidate = exp_dir / rel
+        root, parent = exp_dir.resolve(), candidate.parent.resolve()
+        if parent == root or root in parent.parents:
+            path = candidate
+    if path is None:
         raise ConfigError(
             f"{meta_path} names the run path {excerpt(raw)}, which is not inside {exp_dir}; "
             "run paths are relative to the experiment folder (runs/<target>/<curriculum>/"

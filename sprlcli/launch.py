@@ -427,6 +427,8 @@ class _LocalPool:
         wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout)
         results = []
         for w in busy:
+            if w.task is None:  # busy() holds only workers with a task
+                continue
             res = None
             if w.conn.poll():
                 try:
@@ -515,7 +517,7 @@ def launch_local(
                 pool.fill(queue)
             for res in pool.collect(POLL_S):
                 state.results[res.run_id] = res
-            state.running = {w.task.run_id for w in pool.busy()}
+            state.running = {w.task.run_id for w in pool.busy() if w.task is not None}
             state.poll()
             if on_update:
                 on_update(state)

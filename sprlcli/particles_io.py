@@ -28,7 +28,7 @@ import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 
@@ -333,7 +333,7 @@ def write_particles(
         if suffix == ".npy":
             np.save(fh, particles, allow_pickle=False)
         elif suffix == ".npz":
-            arrays = {"particles": particles}
+            arrays: dict[str, Any] = {"particles": particles}  # Any: savez's **kwds type
             if weights is not None:
                 arrays["weights"] = np.asarray(weights, dtype=np.float64)
             np.savez(fh, **arrays)

@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import inspect
 import typing
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
 from sprlcli import registry
+
+if TYPE_CHECKING:
+    from sprlcli.api import Agent, Curriculum, EnvPlugin
 
 MAX_LISTED = 6  # array values longer than this are shown by shape only
 
@@ -32,7 +35,8 @@ def describe(name: str) -> list[dict[str, Any]]:
 
 def describe_one(kind: str, name: str) -> dict[str, Any]:
     info = registry.find(kind, name)
-    cls = registry.load(kind, name)
+    # registry.load checked the contract of the kind: every kind declares Params.
+    cls = cast("type[EnvPlugin | Agent | Curriculum]", registry.load(kind, name))
     out: dict[str, Any] = {
         "kind": registry.KIND_SINGULAR[kind],
         "name": name,
@@ -43,7 +47,7 @@ def describe_one(kind: str, name: str) -> dict[str, Any]:
         "parameters": parameters(cls.Params),
     }
     if kind == "envs":
-        out.update(describe_env(cls))
+        out.update(describe_env(cast("type[EnvPlugin]", cls)))
     return out
 
 
@@ -63,7 +67,7 @@ def parameters(model: type[BaseModel], prefix: str = "") -> list[dict[str, Any]]
             continue
         required = field.is_required()
         if field.default_factory is not None:
-            default = field.default_factory()
+            default = field.get_default(call_default_factory=True, validated_data={})
         elif field.default is PydanticUndefined:
             default = None
         else:
@@ -122,7 +126,7 @@ def describe_distribution(dist: Any) -> dict[str, Any]:
     return {"type": type(dist).__name__, **attrs}
 
 
-def describe_env(cls: type) -> dict[str, Any]:
+def describe_env(cls: type[EnvPlugin]) -> dict[str, Any]:
     """Targets, budget defaults, context space, evaluation and per-plugin paper defaults."""
     env = cls(cls.Params())
     space = env.context_space

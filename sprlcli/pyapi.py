@@ -13,13 +13,13 @@ import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from sprlcli import config as cfgmod
 from sprlcli import registry
-from sprlcli.api import CurriculumContext, EnvPlugin
+from sprlcli.api import Curriculum, CurriculumContext, EnvPlugin
 from sprlcli.config import RunConfig, TrainSection
 from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform
 from sprlcli.errors import ConfigError, PluginError, did_you_mean
@@ -162,7 +162,7 @@ def train(
 
 def env_plugin(name: str, **params: Any) -> EnvPlugin:
     """The env plugin ``name`` with its parameters validated (``variant="mostly_trivial"``)."""
-    cls = registry.load("envs", name)
+    cls = cast("type[EnvPlugin]", registry.load("envs", name))
     where = f"sprl.make_env('{name}')"
     valid = cfgmod.validate_params("envs", name, cls, params, where)
     return cls(cls.Params.model_validate(valid))
@@ -238,9 +238,12 @@ def curriculum_context(
     same context a curriculum made from Python sees. ``horizon`` defaults to the env's;
     ``where`` names the caller in errors.
     """
-    if env is None and space is None:
+    if space is not None:
+        ctx_space = _as_space(space)
+    elif env is not None:
+        ctx_space = env.context_space
+    else:
         raise ConfigError(f"{where} needs env=NAME or space=(low, high) to know the contexts.")
-    ctx_space = _as_space(space) if space is not None else env.context_space
     if isinstance(target, str) or (target is None and env is not None):
         if env is None:
             raise ConfigError(f"target='{target}' names an env target; pass env=NAME too.")
@@ -307,7 +310,7 @@ def make_curriculum(
             f"sprl.make_curriculum('{name}') needs env=NAME or space=(low, high) to know the "
             "contexts."
         )
-    cls = registry.load("curricula", name)
+    cls = cast("type[Curriculum]", registry.load("curricula", name))
     ctx = curriculum_context(
         env=plugin,
         space=space,

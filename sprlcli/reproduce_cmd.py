@@ -61,18 +61,17 @@ def _print_plan(p: Plan, json_out: bool) -> None:
     table = Table(title=f"{p.spec.name} (profile {p.profile}) -> {p.folder.path} (dry run)")
     for col in ("run", "state", "iterations"):
         table.add_column(col)
-    for r in rows:
-        table.add_row(r["run_id"], r["state"], f"{r['iterations_done']}/{r['iterations']}")
+    for r in p.runs:
+        table.add_row(r.run.run_id, str(r.state), f"{r.done}/{r.run.config.train.iterations}")
     out.print(table)
-    n = {s: sum(r["state"] == s for r in rows) for s in ("complete", "resume", "restart", "new")}
+    from sprlcli.runs import RunState
+
+    to_start = p.count(RunState.RESTART) + p.count(RunState.NEW)
+    missing = p.count(RunState.MISSING)
     out.print(
-        f"{len(rows)} runs: {n['complete']} complete (skipped), {n['resume']} to resume, "
-        f"{n['restart'] + n['new']} to start"
-        + (
-            f", {sum(r['state'] == 'missing' for r in rows)} missing a plugin"
-            if any(r["state"] == "missing" for r in rows)
-            else ""
-        )
+        f"{len(p.runs)} runs: {p.count(RunState.COMPLETE)} complete (skipped), "
+        f"{p.count(RunState.RESUME)} to resume, {to_start} to start"
+        + (f", {missing} missing a plugin" if missing else "")
         + "."
     )
 
@@ -154,9 +153,9 @@ def reproduce(
     if base is not None and not with_:
         raise UsageError("--base only applies with --with (it says where to reuse runs from).")
     p = plan(name_or_file, profile, seeds, only, out_dir, skip_missing, with_, claim)
-    for r in p.runs:
-        if r.state is RunState.MISSING:
-            err.print(f"skipping {r.run.run_id}: {r.reason}")
+    for planned in p.runs:
+        if planned.state is RunState.MISSING:
+            err.print(f"skipping {planned.run.run_id}: {planned.reason}")
 
     def reuse() -> None:
         if not with_:

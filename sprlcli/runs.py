@@ -107,7 +107,7 @@ def save_snapshot_npz(
 ) -> None:
     """The one particle format of sprl: ``particles`` (n, d), optional ``weights`` (n,)."""
     buf = io.BytesIO()
-    arrays = {"particles": np.asarray(particles, dtype=float)}
+    arrays: dict[str, Any] = {"particles": np.asarray(particles, dtype=float)}  # savez's **kwds
     if weights is not None:
         arrays["weights"] = np.asarray(weights, dtype=float)
     arrays.update({k: np.asarray(v) for k, v in extra.items() if k not in arrays})

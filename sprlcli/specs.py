@@ -259,7 +259,7 @@ class PlotsSpec(_Strict):
     """What the report draws beyond the learning curves."""
 
     contexts: list[str] | None = Field(
-        None,
+        default=None,  # by keyword: so type checkers see the default (dataclass_transform)
         description="curricula whose context distributions are drawn over iterations "
         "(None: every curriculum of the experiment)",
     )
