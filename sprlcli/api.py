@@ -9,18 +9,28 @@ Three plugin kinds meet in the training loop (Algorithm 1 of the paper):
 * a **curriculum plugin** owns the context distribution ``p_k`` and updates it from
   finished episodes.
 
-Every plugin class declares ``api_version`` and a pydantic ``Params`` model; the registry
-refuses a class whose ``api_version`` differs from :data:`API_VERSION` or that lacks a
-required member. Plugins are constructed by the loop and never call the loop back.
+Every plugin class has a pydantic ``Params`` model and may declare the ``api_version`` it was
+written against; the registry refuses a class whose ``api_version`` is neither
+:data:`API_VERSION` nor one of :data:`DEPRECATED_API_VERSIONS` (those load with a notice), or
+that lacks a required member. Plugins are constructed by the loop and never call the loop back.
+
+Version 2 (this one) against version 1: ``Curriculum`` is generic over its ``Params`` and
+declares its resumable state once (``state_fields``), with defaults for ``snapshot`` and the
+state methods; ``CurriculumContext`` has a typed ``horizon`` and no ``extras``;
+``Curriculum.family`` is gone (a curriculum asks ``ctx.initial(family)`` itself); the agent
+hooks ``default_n_envs`` and ``validate_iteration`` live on ``Agent`` with defaults;
+``EnvPlugin.default_agent`` has no default (an env names its agent), and ``agent_table``
+feeds ``agent_defaults`` as ``curriculum_table`` feeds ``curriculum_defaults``.
 """
 
 from __future__ import annotations
 
 import abc
 import copy
-from collections.abc import Callable, Sequence
+import typing
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -28,7 +38,17 @@ from pydantic import BaseModel, ConfigDict
 
 from sprlcli.contexts import ContextSpace, Distribution
 
-API_VERSION = 1
+API_VERSION = 2
+# Versions whose plugins still load, with a deprecation notice naming plugin and distribution:
+# a v1 plugin runs unchanged under v2 unless it reads ``CurriculumContext.extras`` (now
+# ``ctx.horizon``) or relies on ``EnvPlugin.default_agent``'s old default "ppo".
+DEPRECATED_API_VERSIONS = frozenset({1})
+
+# Snapshots draw from their own generator with this seed, so logging never moves a
+# curriculum's RNG, and SNAPSHOT_SAMPLES contexts represent a distribution that has no
+# particles of its own.
+SNAPSHOT_SEED = 12345
+SNAPSHOT_SAMPLES = 500
 
 
 class PluginParams(BaseModel):
@@ -216,7 +236,9 @@ class EnvPlugin(abc.ABC):
     Params: ClassVar[type[PluginParams]] = PluginParams
     gamma: ClassVar[float] = 0.99
     horizon: ClassVar[int] = 1000
-    default_agent: ClassVar[str] = "ppo"
+    # The agent plugin a run uses when it names none. No default here: the core names no
+    # concrete plugin, so an env that leaves it unset needs `--agent` on every run.
+    default_agent: ClassVar[str | None] = None
     default_target: ClassVar[str] = "uniform"
     # Algorithm 1's n_step (env steps per iteration) and n_offset (iterations without update).
     n_step: ClassVar[int] = 4096
@@ -224,6 +246,13 @@ class EnvPlugin(abc.ABC):
 
     def __init__(self, params: PluginParams) -> None:
         self.params = params
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any] | PluginParams | None = None) -> EnvPlugin:
+        """The plugin built from ``params``, validated by its ``Params`` (None: the defaults)."""
+        if not isinstance(params, PluginParams):
+            params = cls.Params.model_validate(dict(params or {}))
+        return cls(params)
 
     @property
     @abc.abstractmethod
@@ -257,13 +286,17 @@ class EnvPlugin(abc.ABC):
     def evaluation(self) -> EvalProtocol:
         return EvalProtocol()
 
-    def agent_defaults(self, agent: str) -> dict[str, Any]:
-        """The paper's hyperparameters of ``agent`` on this env (user settings override them)."""
-        return {}
-
-    # The paper's hyperparameters per curriculum on this env (e.g. delta, epsilon); the
-    # default curriculum_defaults reads this table.
+    # The paper's hyperparameters per agent and per curriculum on this env (e.g. PPO's
+    # n_epochs, WB-SPRL's delta), keyed by entry-point name; agent_defaults and
+    # curriculum_defaults read them, and `sprl plugins check` checks them against the
+    # installed plugins' Params.
+    agent_table: ClassVar[dict[str, dict[str, Any]]] = {}
     curriculum_table: ClassVar[dict[str, dict[str, Any]]] = {}
+
+    def agent_defaults(self, agent: str) -> dict[str, Any]:
+        """The paper's hyperparameters of ``agent`` on this env (a copy; user settings override
+        them)."""
+        return copy.deepcopy(self.agent_table.get(agent, {}))
 
     def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
         """The paper's hyperparameters of ``curriculum`` on this env (a copy, safe to edit)."""
@@ -308,6 +341,25 @@ class Agent(abc.ABC):
     api_version: ClassVar[int] = API_VERSION
     Params: ClassVar[type[PluginParams]] = PluginParams
 
+    @classmethod
+    def default_n_envs(cls, n_step: int, horizon: int) -> int:
+        """How many envs to step together when the run sets no ``train.n_envs``.
+
+        ``n_step`` is the iteration's env steps and ``horizon`` the env's episode length. The
+        loop requires ``n_step % n_envs == 0`` (every env advances equally); an agent whose
+        update depends on ``n_envs`` (rollout length, replay ratio) chooses here. The
+        default, 8, divides every power-of-two iteration of at least 8 steps.
+        """
+        return 8
+
+    @classmethod
+    def validate_iteration(cls, params: Mapping[str, Any], n_step: int, n_envs: int) -> None:
+        """Raise ``ValueError`` when ``params`` would not make one iteration of exactly
+        ``n_step`` env steps on ``n_envs`` envs (e.g. an explicit rollout length that
+        disagrees); resolution reports it before anything is written. The default accepts
+        every setting."""
+        return None
+
     @abc.abstractmethod
     def __init__(self, params: PluginParams, env: Any, ctx: AgentContext) -> None: ...
 
@@ -348,6 +400,8 @@ class CurriculumContext:
 
     ``value_fn`` maps observations to V(s) (the agent's critic) and ``initial_obs_fn`` maps
     contexts to initial observations; together they give the critic estimator V(s0, c).
+    ``initial(family)`` is the env's initial distribution p_0: 'gaussian' (G-SPRL) or
+    'particles' (the others). ``horizon`` tells time-limit ends from terminations.
     """
 
     space: ContextSpace
@@ -359,7 +413,9 @@ class CurriculumContext:
     policy_fn: Callable[[np.ndarray], np.ndarray] | None = None
     initial_obs_fn: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None
     steps_per_iteration: int = 0
-    extras: dict[str, Any] = field(default_factory=dict)
+    # The env's episode length T: an episode of T steps was cut by the time limit (bootstrap
+    # from V(s_T)), a shorter one terminated. None: unknown, every end counts as a termination.
+    horizon: int | None = None
 
 
 @dataclass(frozen=True)
@@ -376,29 +432,68 @@ class Snapshot:
     extra: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-class Curriculum(abc.ABC):
+P = TypeVar("P", bound=PluginParams)
+
+
+def _state_key(name: str) -> str:
+    # Private attributes keep readable keys: checkpoints name "log", not "_log".
+    return name.lstrip("_")
+
+
+def _stored(value: Any) -> Any:
+    """What a checkpoint keeps of one state field: a copy, or the copied ``state_dict()`` of a
+    field that has one (an estimator, a torch module or optimiser)."""
+    if callable(getattr(value, "state_dict", None)):
+        return copy.deepcopy(value.state_dict())
+    return copy.deepcopy(value)
+
+
+class Curriculum(abc.ABC, Generic[P]):
     """A context distribution p_k and its update rule.
 
     The loop calls :meth:`sample` at episode resets (batched), :meth:`update` once per
     iteration after ``n_offset`` iterations with the episodes finished since the previous
     call, and :meth:`observe` with every batch of finished episodes (also during the offset,
-    so estimators and buffers see all data). :meth:`state_dict` must capture everything,
-    including the curriculum's RNG, so a resumed run draws the same next samples.
+    so estimators and buffers see all data).
+
+    A subclass names its parameter model once, as the type argument: ``class
+    MyCurriculum(Curriculum[MyParams])`` sets ``Params = MyParams`` and types ``self.params``.
+    It declares the attributes a resumed run needs in ``state_fields``; :meth:`state_dict`
+    and :meth:`load_state_dict` copy exactly those (each class lists its own, the base
+    collects them over the class hierarchy) plus the curriculum's RNG, so a field cannot be
+    saved and forgotten on load, and a resumed run draws the same next samples.
     """
 
     api_version: ClassVar[int] = API_VERSION
     Params: ClassVar[type[PluginParams]] = PluginParams
+    params: P
+    # Attributes that make up the curriculum's state (beyond its RNG). A field whose value has
+    # state_dict() / load_state_dict() (an estimator, a torch module or optimiser) is stored
+    # as its state_dict and loaded into the instance's own object; every other value is
+    # copied. Checkpoint keys are the names without leading underscores.
+    state_fields: ClassVar[tuple[str, ...]] = ()
     # Set True to receive every transition through observe_transitions (VDS needs them).
     needs_transitions: ClassVar[bool] = False
-    # Distribution family asked of the env plugin for the initial p_0 ('gaussian' | 'particles').
-    family: ClassVar[str] = "particles"
     # The name tables and figures show (e.g. "WB-SPRL"); empty: the entry-point name.
     display_name: ClassVar[str] = ""
     # CurriculumContext fields it cannot work without (e.g. "value_fn"); the training loop
     # always provides them, sprl.make_curriculum refuses to build without them.
     requires: ClassVar[tuple[str, ...]] = ()
 
-    def __init__(self, params: PluginParams, ctx: CurriculumContext) -> None:
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        declared = _params_argument(cls)
+        if declared is None:
+            return
+        if "Params" not in cls.__dict__:
+            cls.Params = declared
+        elif not issubclass(cls.Params, declared):
+            raise TypeError(
+                f"{cls.__qualname__}.Params is {cls.Params.__qualname__}, but the class "
+                f"derives from Curriculum[{declared.__qualname__}]"
+            )
+
+    def __init__(self, params: P, ctx: CurriculumContext) -> None:
         self.params = params
         self.ctx = ctx
         self.rng = ctx.rng
@@ -431,17 +526,75 @@ class Curriculum(abc.ABC):
         and after a resume): forget per-slot state of episodes in flight."""
 
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
-        """Update p_k; returns what decided the update (logged to ``updates.jsonl``)."""
+        """Update p_k; returns what decided the update (logged to ``updates.jsonl``, and its
+        scalar entries as the ``cur_*`` columns of ``metrics.csv``)."""
         return {}
 
-    @abc.abstractmethod
-    def snapshot(self) -> Snapshot: ...
+    @staticmethod
+    def snapshot_rng() -> np.random.Generator:
+        """A generator seeded with :data:`SNAPSHOT_SEED`: what snapshots draw from, so logging
+        a snapshot never moves ``self.rng`` and equal distributions give equal snapshots."""
+        return np.random.default_rng(SNAPSHOT_SEED)
+
+    def snapshot(self) -> Snapshot:
+        """The current p_k for logs and plots (``snapshots/iter_XXXXX.npz``).
+
+        The default is :data:`SNAPSHOT_SAMPLES` draws of :meth:`sample` with ``self.rng``
+        swapped for :meth:`snapshot_rng`; override it where ``sample`` changes other state
+        (a counter, a queue) or where the distribution has particles or weights of its own.
+        """
+        rng, self.rng = self.rng, self.snapshot_rng()
+        try:
+            return Snapshot(particles=np.asarray(self.sample(SNAPSHOT_SAMPLES)))
+        finally:
+            self.rng = rng
+
+    @classmethod
+    def state_names(cls) -> tuple[str, ...]:
+        """Every ``state_fields`` entry of the class and its bases, bases first."""
+        names: list[str] = []
+        for klass in reversed(cls.__mro__):
+            for name in vars(klass).get("state_fields", ()):
+                if name not in names:
+                    names.append(name)
+        return tuple(names)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"rng": self.rng.bit_generator.state}
+        """The RNG's state and a copy of every state field (see ``state_fields``)."""
+        state: dict[str, Any] = {"rng": self.rng.bit_generator.state}
+        for name in self.state_names():
+            state[_state_key(name)] = _stored(getattr(self, name))
+        return state
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned (copies: ``state`` stays the caller's)."""
+        names = self.state_names()
+        missing = [k for k in ("rng", *map(_state_key, names)) if k not in state]
+        if missing:
+            raise KeyError(
+                f"{type(self).__name__} state lacks {', '.join(missing)} (a checkpoint of "
+                "another curriculum, or of a version that did not keep them)"
+            )
         self.rng.bit_generator.state = state["rng"]
+        for name in names:
+            value = state[_state_key(name)]
+            current = getattr(self, name, None)
+            if value is not None and callable(getattr(current, "load_state_dict", None)):
+                current.load_state_dict(copy.deepcopy(value))
+            else:
+                setattr(self, name, copy.deepcopy(value))
+
+
+def _params_argument(cls: type) -> type[PluginParams] | None:
+    """The Params model named by a ``Curriculum[X]`` base of ``cls`` (None: no such base)."""
+    for base in cls.__dict__.get("__orig_bases__", ()):
+        origin = typing.get_origin(base)
+        args = typing.get_args(base)
+        if isinstance(origin, type) and issubclass(origin, Curriculum) and args:
+            arg = args[0]
+            if isinstance(arg, type) and issubclass(arg, PluginParams):
+                return arg
+    return None
 
 
 PLUGIN_KINDS: dict[str, type] = {"envs": EnvPlugin, "agents": Agent, "curricula": Curriculum}

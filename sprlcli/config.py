@@ -20,6 +20,7 @@ import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator
 
 from sprlcli import registry
+from sprlcli.api import Agent
 from sprlcli.errors import ConfigError, excerpt
 
 # A config or spec holds a few hundred values; more after expanding YAML aliases is a bomb.
@@ -68,7 +69,7 @@ class TrainSection(_Strict):
         None,
         ge=1,
         le=MAX_N_ENVS,
-        description="envs stepped together; None: default_n_envs (PPO 32 or 16, else 8)",
+        description="envs stepped together; None: the agent's default_n_envs(n_step, horizon)",
     )
     eval_every: Int = Field(5, ge=0, description="iterations between evaluations (0: only last)")
     eval_episodes: Int | None = Field(None, ge=1, description="None: the env protocol's")
@@ -370,27 +371,6 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def default_n_envs(agent: str, n_step: int, horizon: int) -> int:
-    """The number of envs stepped together when the user gives none: 32 or 16 for PPO.
-
-    PPO collects one rollout of ``n_step`` env steps per iteration whatever ``n_envs`` is
-    (``n_steps = n_step // n_envs``), so more envs cut the per-step overhead of the loop (one
-    policy forward and SB3's bookkeeping per vectorised step) but also cut every env's rollout
-    into shorter pieces, each ending in a bootstrapped (biased, early in training) GAE tail.
-    The largest of 32 and 16 that divides ``n_step`` and leaves every env a rollout of at least
-    one horizon is used (point-mass: 32, 128 >= 100 steps; maze: 16, 625 >= 200): over 12 seeds
-    x 30 point-mass iterations, 16 and 32 envs learn alike within seed noise while 64 (rollouts
-    of 64 < 100 steps) lags (docs/performance.md). Off-policy agents (SAC) count ``train_freq``
-    in vectorised steps, so ``n_envs`` changes their replay ratio: they keep 8, as does any PPO
-    run whose ``n_step`` the rule does not fit.
-    """
-    if agent == "ppo":
-        for n in (32, 16):
-            if n_step % n == 0 and n_step // n >= horizon:
-                return n
-    return 8
-
-
 def resolve(cfg: RunConfig, where: str) -> RunConfig:
     """Fill every default from the plugins and validate all plugin parameters.
 
@@ -399,7 +379,7 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
     """
     env_cls = registry.load("envs", cfg.env.name)
     env_params = validate_params("envs", cfg.env.name, env_cls, cfg.env.params, where)
-    env = env_cls(env_cls.Params.model_validate(env_params))
+    env = env_cls.from_params(env_params)
     targets = env.targets()
     target = cfg.env.target or env_cls.default_target
     if target not in targets:
@@ -410,6 +390,11 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
             f"Allowed: {', '.join(targets)}."
         )
     agent_name = cfg.agent.name or env_cls.default_agent
+    if not agent_name:
+        raise ConfigError(
+            f"env '{cfg.env.name}' names no default agent (EnvPlugin.default_agent) and "
+            f"{where} names none: give agent.name (--agent)."
+        )
     agent_cls = registry.load("agents", agent_name)
     agent_params = deep_merge(env.agent_defaults(agent_name), cfg.agent.params)
     agent_params = validate_params("agents", agent_name, agent_cls, agent_params, where)
@@ -420,7 +405,7 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
     train = cfg.train.model_copy(
         update={
             "steps_per_iteration": n_step,
-            "n_envs": cfg.train.n_envs or default_n_envs(agent_name, n_step, env_cls.horizon),
+            "n_envs": cfg.train.n_envs or agent_cls.default_n_envs(n_step, env_cls.horizon),
             "n_offset": env_cls.n_offset if cfg.train.n_offset is None else cfg.train.n_offset,
             "eval_episodes": cfg.train.eval_episodes or env.evaluation().episodes,
         }
@@ -439,10 +424,11 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
 
 
 def _check_iteration(
-    train: TrainSection, agent_cls: type, agent_name: str, params: dict, where: str
+    train: TrainSection, agent_cls: type[Agent], agent_name: str, params: dict, where: str
 ) -> None:
-    """One iteration is exactly n_step env steps: all envs advance equally, and an agent that
-    collects fixed rollouts (PPO's n_steps) must collect exactly one per iteration."""
+    """One iteration is exactly n_step env steps: all envs advance equally (checked here), and
+    the agent's own settings must fit that too (its ``validate_iteration``, e.g. PPO's one
+    rollout per iteration)."""
     n_step, n_envs = train.steps_per_iteration, train.n_envs
     if n_step % n_envs:
         fits = [k for k in (1, 2, 4, 8, 16, 32) if n_step % k == 0 and k <= n_step]
@@ -451,12 +437,10 @@ def _check_iteration(
             f"(in {where}): every iteration advances all envs by the same number of steps. "
             f"n_envs that fit: {', '.join(map(str, fits))}."
         )
-    check = getattr(agent_cls, "validate_iteration", None)
-    if check is not None:
-        try:
-            check(params, n_step, n_envs)
-        except ValueError as exc:
-            raise ConfigError(f"agent '{agent_name}' in {where}: {exc}") from None
+    try:
+        agent_cls.validate_iteration(params, n_step, n_envs)
+    except ValueError as exc:
+        raise ConfigError(f"agent '{agent_name}' in {where}: {exc}") from None
 
 
 def resolve_device(device: str, where: str) -> str:

@@ -33,6 +33,9 @@ from sprlcli.errors import ConfigError
 PRIOR_LOG_WEIGHT = -0.5 * 3.0**2
 DEFAULT_BANDWIDTH_FRACTION = 0.1
 
+# The per-episode value a curriculum learns from (the sample of J(pi, c), or of its progress).
+EpisodeValue = Literal["discounted_return", "return", "success"]
+
 
 class EstimatorParams(PluginParams):
     """Which J(pi, c) estimator a curriculum uses, and its settings."""
@@ -40,7 +43,7 @@ class EstimatorParams(PluginParams):
     kind: Literal["auto", "kernel", "critic", "window"] = Field(
         "auto", description="auto: window for finite supports, kernel otherwise"
     )
-    value: Literal["discounted_return", "return", "success"] = Field(
+    value: EpisodeValue = Field(
         "discounted_return", description="which per-episode value is the sample of J(pi, c)"
     )
     bandwidth: float | None = Field(
@@ -56,7 +59,7 @@ class EstimatorParams(PluginParams):
 # --------------------------------------------------------------------------- pure functions
 
 
-def episode_values(batch: EpisodeBatch, value: str) -> np.ndarray:
+def episode_values(batch: EpisodeBatch, value: EpisodeValue | str) -> np.ndarray:
     """The per-episode samples v_i of J(pi, c_i) chosen by ``value``."""
     if value == "discounted_return":
         return np.asarray(batch.discounted_returns, dtype=float)

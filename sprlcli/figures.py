@@ -251,7 +251,7 @@ def _env_for(exp: Experiment, target: str | None) -> Any:
         params = dict(exp.spec.env.params)
         if target is not None:
             params = deep_merge(params, exp.spec.target(target).env_params)
-        return cls(cls.Params.model_validate(params))
+        return cls.from_params(params)
     except Exception:  # a report must still draw without the plugin
         return None
 

@@ -140,7 +140,7 @@ def describe_distribution(dist: Any) -> dict[str, Any]:
 
 def describe_env(cls: type) -> dict[str, Any]:
     """Targets, budget defaults, context space, evaluation and per-plugin paper defaults."""
-    env = cls(cls.Params())
+    env = cls.from_params()
     space = env.context_space
     protocol = env.evaluation()
     agents = [info.name for info in registry.list_plugins("agents")]

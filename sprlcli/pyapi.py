@@ -180,7 +180,7 @@ def env_plugin(name: str, **params: Any) -> EnvPlugin:
     cls = registry.load("envs", name)
     where = f"sprl.make_env('{name}')"
     valid = cfgmod.validate_params("envs", name, cls, params, where)
-    return cls(cls.Params.model_validate(valid))
+    return cls.from_params(valid)
 
 
 def make_env(name: str, render_mode: str | None = None, **params: Any):
@@ -287,7 +287,7 @@ def curriculum_context(
         policy_fn=policy_fn,
         initial_obs_fn=initial_obs_fn or (env.initial_observations if env else None),
         steps_per_iteration=steps_per_iteration,
-        extras={"horizon": horizon} if horizon is not None else {},
+        horizon=horizon,
     )
 
 

@@ -3,9 +3,10 @@
 
 Listing reads only distribution metadata (nothing is imported). Loading imports one entry
 point, then checks its contract: the class derives from the kind's ABC in
-:mod:`sprlcli.api`, declares ``api_version == API_VERSION`` and a pydantic ``Params``, and
-implements every abstract member. The built-ins are found the same way as third-party
-plugins: through the entry points of the installed ``sprl`` distribution.
+:mod:`sprlcli.api`, declares ``api_version == API_VERSION`` (or a deprecated version, which
+loads with a :class:`PluginDeprecationWarning`) and a pydantic ``Params``, and implements
+every abstract member. The built-ins are found the same way as third-party plugins: through
+the entry points of the installed ``sprl`` distribution.
 """
 
 from __future__ import annotations
@@ -19,11 +20,20 @@ from functools import cache
 
 from pydantic import BaseModel
 
-from sprlcli.api import API_VERSION, PLUGIN_KINDS
+from sprlcli.api import API_VERSION, DEPRECATED_API_VERSIONS, PLUGIN_KINDS
 from sprlcli.errors import PluginError
 
 GROUPS = {kind: f"sprl.{kind}" for kind in PLUGIN_KINDS}
+_NOTICES_SHOWN: dict = {}  # warnings' own bookkeeping of the deprecation notices shown
 KIND_SINGULAR = {"envs": "env", "agents": "agent", "curricula": "curriculum"}
+
+
+class PluginDeprecationWarning(FutureWarning):
+    """A plugin written for an older plugin API that this sprl still loads.
+
+    A ``FutureWarning``, not a ``DeprecationWarning``: Python shows it by default, and the
+    person who sees it (a user of the plugin) is not the one who wrote the code it names.
+    """
 
 
 @dataclass(frozen=True)
@@ -99,7 +109,7 @@ def check_contract(kind: str, obj: object) -> None:
     if not (inspect.isclass(obj) and issubclass(obj, base)):
         raise TypeError(f"expected a subclass of sprlcli.api.{base.__name__}, got {obj!r}")
     version = getattr(obj, "api_version", None)
-    if version != API_VERSION:
+    if version != API_VERSION and version not in DEPRECATED_API_VERSIONS:
         raise ValueError(
             f"it declares api_version={version!r} but this sprl provides api_version={API_VERSION}"
         )
@@ -123,16 +133,36 @@ def load(kind: str, name: str) -> type:
         check_contract(kind, obj)
     except (TypeError, ValueError) as exc:
         raise PluginError(f"{info.describe()} breaks the plugin contract: {exc}") from exc
+    version = getattr(obj, "api_version", API_VERSION)
+    if version != API_VERSION:
+        # Line 0 of no source file: Python prints the notice as one line, without a source
+        # line of sprl's that would tell the user nothing. The registry dict makes Python's
+        # default filter show it once per plugin and process, however often it is loaded.
+        warnings.warn_explicit(
+            f"{info.describe()} is written for plugin API version {version}; it still loads, "
+            f"but its author should move it to version {API_VERSION} (docs/plugins.md, "
+            f"'From version 1').",
+            PluginDeprecationWarning,
+            filename="sprl",
+            lineno=0,
+            module=__name__,
+            registry=_NOTICES_SHOWN,
+        )
     return obj
 
 
-def curriculum_table_problems(env_cls: type, env_name: str | None = None) -> list[str]:
-    """What is wrong with an env's ``curriculum_table`` given the installed curricula.
+# The env plugins' tables of paper hyperparameters, and the plugin kind their keys name.
+ENV_TABLES = {"agent_table": "agents", "curriculum_table": "curricula"}
 
-    A key that names no installed curriculum (a typo, most often) would silently give that
-    curriculum no paper defaults, and a parameter its ``Params`` does not have would fail
-    only when a run starts: both are reported, with "did you mean". Fields the table leaves
-    out are not its problem (the user's config may give them).
+
+def env_table_problems(env_cls: type, env_name: str | None = None) -> list[str]:
+    """What is wrong with an env's ``agent_table`` / ``curriculum_table`` given the installed
+    agents and curricula.
+
+    A key that names no installed plugin (a typo, most often) would silently give that plugin
+    no paper defaults, and a parameter its ``Params`` does not have would fail only when a run
+    starts: both are reported, with "did you mean". Fields a table leaves out are not its
+    problem (the user's config may give them).
     """
     from pydantic import ValidationError
 
@@ -141,29 +171,30 @@ def curriculum_table_problems(env_cls: type, env_name: str | None = None) -> lis
 
     label = env_name or env_cls.__name__
     problems: list[str] = []
-    for key, entry in getattr(env_cls, "curriculum_table", {}).items():
-        where = f"env '{label}' curriculum_table['{key}']"
-        try:
-            find("curricula", key)
-        except PluginError as exc:  # unknown, with "did you mean"
-            problems.append(f"{where}: {exc.message}")
-            continue
-        try:
-            cur_cls = load("curricula", key)
-        except PluginError:
-            continue  # a broken curriculum is reported as that plugin's own failure
-        if not isinstance(entry, dict):
-            problems.append(f"{where} is a {type(entry).__name__}, not a dict of parameters")
-            continue
-        try:
-            cur_cls.Params.model_validate(entry)
-        except ValidationError as exc:
-            if all(err["type"] == "missing" for err in exc.errors()):
+    for attr, kind in ENV_TABLES.items():
+        for key, entry in getattr(env_cls, attr, {}).items():
+            where = f"env '{label}' {attr}['{key}']"
+            try:
+                find(kind, key)
+            except PluginError as exc:  # unknown, with "did you mean"
+                problems.append(f"{where}: {exc.message}")
                 continue
             try:
-                validate_params("curricula", key, cur_cls, entry, where)
-            except ConfigError as formatted:
-                problems.append(formatted.message)
+                cls = load(kind, key)
+            except PluginError:
+                continue  # a broken plugin is reported as that plugin's own failure
+            if not isinstance(entry, dict):
+                problems.append(f"{where} is a {type(entry).__name__}, not a dict of parameters")
+                continue
+            try:
+                cls.Params.model_validate(entry)
+            except ValidationError as exc:
+                if all(err["type"] == "missing" for err in exc.errors()):
+                    continue
+                try:
+                    validate_params(kind, key, cls, entry, where)
+                except ConfigError as formatted:
+                    problems.append(formatted.message)
     return problems
 
 
@@ -177,8 +208,8 @@ class CheckResult:
 def check(kind: str | None = None, name: str | None = None) -> list[CheckResult]:
     """Load and validate plugins (all, one kind, or one name across kinds).
 
-    An env's ``curriculum_table`` is cross-checked against the installed curricula too
-    (:func:`curriculum_table_problems`).
+    An env's ``agent_table`` and ``curriculum_table`` are cross-checked against the installed
+    agents and curricula too (:func:`env_table_problems`).
     """
     kinds = [kind] if kind else list(GROUPS)
     results = []
@@ -191,10 +222,10 @@ def check(kind: str | None = None, name: str | None = None) -> list[CheckResult]
             except PluginError as exc:
                 results.append(CheckResult(info, False, exc.message))
                 continue
-            problems = curriculum_table_problems(cls, info.name) if k == "envs" else []
+            problems = env_table_problems(cls, info.name) if k == "envs" else []
             if problems:
-                error = f"{info.describe()} has a curriculum_table that does not fit the "
-                error += "installed curricula: " + "; ".join(problems)
+                error = f"{info.describe()} has a table of paper defaults that does not fit "
+                error += "the installed plugins: " + "; ".join(problems)
                 results.append(CheckResult(info, False, error))
             else:
                 results.append(CheckResult(info, True))

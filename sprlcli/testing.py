@@ -18,6 +18,7 @@ runs them over every installed entry point (``tests/test_plugin_kit.py``).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import pickle
 import tempfile
@@ -174,7 +175,7 @@ def standin_policy_fn(action_space: gym.spaces.Box) -> Callable[[np.ndarray], np
 def _as_env(env: EnvPlugin | type[EnvPlugin] | None) -> EnvPlugin | None:
     if env is None or isinstance(env, EnvPlugin):
         return env
-    return env(env.Params())
+    return env.from_params()
 
 
 def make_curriculum_context(
@@ -449,6 +450,38 @@ class _CurriculumCheck:
                 "curriculum draws randomness outside ctx.rng",
             )
 
+    def declared_state(self, cur: Curriculum) -> None:
+        """``state_fields`` names attributes the instance has."""
+        missing = [name for name in type(cur).state_names() if not hasattr(cur, name)]
+        if missing:
+            raise self.fail(
+                "state_fields",
+                f"state_fields names {missing}, which a freshly built instance does not have",
+            )
+
+    def fields_round_trip(self, cur: Curriculum, state: Mapping[str, Any]) -> None:
+        """Loaded into an instance built as a resumed run builds it (same seed), ``cur``'s
+        state gives back every attribute: the declared fields, and no state left undeclared."""
+        twin = self.build(self.seed)
+        twin.load_state_dict(copy.deepcopy(state))
+        declared = set(type(cur).state_names())
+        for name, value in vars(cur).items():
+            if name in _NOT_STATE or name not in vars(twin):
+                continue
+            if _equal(value, vars(twin)[name]):
+                continue
+            if name in declared:
+                detail = (
+                    f"the declared state field '{name}' differs after state_dict() / "
+                    "load_state_dict(): an override of either drops or alters it"
+                )
+            else:
+                detail = (
+                    f"the attribute '{name}' differs after state_dict() / load_state_dict(): "
+                    f"it is state a resumed run would lose; add it to state_fields"
+                )
+            raise self.fail("state fields round trip", detail)
+
     def round_trip(self, cur: Curriculum) -> None:
         """A fresh instance that loads ``cur``'s pickled state continues exactly as ``cur``."""
         try:
@@ -457,6 +490,7 @@ class _CurriculumCheck:
             raise self.fail(
                 "state_dict pickles", f"checkpoints pickle state_dict(), which raised {exc!r}"
             ) from exc
+        self.fields_round_trip(cur, state)
         other = self.build(self.seed + 1)
         other.load_state_dict(state)
         if not _same(cur.sample(self.n), other.sample(self.n)):
@@ -494,6 +528,37 @@ class _CurriculumCheck:
         self.samples(cur, "sample() after an empty update")
 
 
+# What every curriculum holds that is not its state: the construction arguments and the RNG
+# (whose state the base class keeps).
+_NOT_STATE = frozenset({"params", "ctx", "rng"})
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """Equal values as a checkpoint sees them: arrays and tensors element-wise (NaN equal to
+    NaN), containers item by item, objects with a ``state_dict`` by it. Other objects
+    (functions, distributions, caches of derived values) are not state and compare equal."""
+    if callable(getattr(a, "state_dict", None)) and callable(getattr(b, "state_dict", None)):
+        return _equal(a.state_dict(), b.state_dict())
+    if type(a).__module__.startswith("torch") and hasattr(a, "shape"):
+        import torch
+
+        return isinstance(b, torch.Tensor) and a.shape == b.shape and bool(torch.equal(a, b))
+    if isinstance(a, (np.ndarray, np.generic)) or isinstance(b, (np.ndarray, np.generic)):
+        x, y = np.asarray(a), np.asarray(b)
+        if x.dtype == object or y.dtype == object:
+            return x.shape == y.shape and all(map(_equal, x.ravel(), y.ravel()))
+        return x.shape == y.shape and bool(np.array_equal(x, y, equal_nan=x.dtype.kind in "fc"))
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(map(_equal, a, b))
+    if isinstance(a, float) and isinstance(b, float) and a != a and b != b:
+        return True  # NaN
+    if a is None or b is None or isinstance(a, (bool, int, float, str, complex)):
+        return a == b
+    return True
+
+
 def _same_snapshot(a: Snapshot, b: Snapshot) -> bool:
     if not _same(np.asarray(a.particles), np.asarray(b.particles)):
         return False
@@ -521,13 +586,17 @@ def check_curriculum(
     iterations of ``steps`` vectorised steps on ``n_envs`` envs: the synthetic env, or with
     ``env`` that env plugin's own batch envs, episodes cut at ``horizon`` steps. Checked:
 
-    - ``requires`` names fields of :class:`CurriculumContext`;
+    - ``requires`` names fields of :class:`CurriculumContext`, and ``state_fields``
+      attributes of the instance;
     - ``sample(n)`` is (n, d), finite and inside the box, before and after every update;
     - ``update`` returns a dict (or None) and ``snapshot()`` stays valid: particles in the
       box, weights non-negative and summing to one when given, numeric extras;
     - ``snapshot()`` does not move the RNG: the next samples equal those of a twin built
       with the same seed and played alike that took no snapshot;
-    - ``state_dict()`` pickles, and a fresh instance built with another seed that loads it
+    - ``state_dict()`` pickles; an instance built with the same seed (as a resumed run is)
+      that loads it has every attribute of the original back, declared state fields and
+      undeclared plain values (arrays, numbers, containers) alike, so state left out of
+      ``state_fields`` is named; a fresh instance built with another seed that loads it
       draws the same next samples and stays in lockstep through one more iteration;
     - ``observe`` and ``update`` accept an empty batch (an iteration in which no episode
       ended).
@@ -545,6 +614,7 @@ def check_curriculum(
         cls, _validate_params(cls, params, plugin), _as_env(env), seed, n_envs, steps, horizon, n
     )
     cur, twin = check.build(seed), check.build(seed)
+    check.declared_state(cur)
     check.samples(cur, f"sample({n}) before any update")
     twin.sample(n)
     _check_snapshot(cur.snapshot(), check.space, plugin)
@@ -615,6 +685,13 @@ def _check_step(out: Any, n: int, obs_shape: tuple[int, ...], plugin: str) -> No
 def _check_env_attributes(cls: type[EnvPlugin], plugin: str) -> None:
     prop = "class attributes"
     _require(0.0 < float(cls.gamma) <= 1.0, plugin, prop, f"gamma={cls.gamma} not in (0, 1]")
+    agent = cls.default_agent
+    _require(
+        agent is None or (isinstance(agent, str) and bool(agent)),
+        plugin,
+        prop,
+        f"default_agent={agent!r} is not an agent name (or None)",
+    )
     for name in ("horizon", "n_step"):
         value = getattr(cls, name)
         _require(
@@ -841,8 +918,8 @@ def check_env_plugin(
     the box; ``make_batch`` resets and steps ``steps`` times with the shapes it declares; the
     loop's VecEnv over it records every episode with a context it played;
     ``initial_observations`` and, when provided, ``make_env`` observe what the batch
-    observes. With ``table`` the env's ``curriculum_table`` is checked against the installed
-    curricula, as ``sprl plugins check`` does.
+    observes. With ``table`` the env's ``agent_table`` and ``curriculum_table`` are checked
+    against the installed agents and curricula, as ``sprl plugins check`` does.
     """
     plugin = _label("env", cls)
     params = _validate_params(cls, params, plugin)
@@ -874,13 +951,38 @@ def check_env_plugin(
     _check_single_env(env, contexts[0], obs_shape, seed, plugin)
 
     if table:
-        from sprlcli.registry import curriculum_table_problems
+        from sprlcli.registry import env_table_problems
 
-        problems = curriculum_table_problems(cls)
-        _require(not problems, plugin, "curriculum_table", "; ".join(problems))
+        problems = env_table_problems(cls)
+        _require(not problems, plugin, "paper-default tables", "; ".join(problems))
 
 
 # --------------------------------------------------------------------------- agents
+
+
+def _check_agent_hooks(
+    cls: type[Agent], params: PluginParams, n_envs: int, n_step: int, plugin: str
+) -> None:
+    """The resolution hooks: a usable default n_envs, and the agent's own iteration check
+    accepting the settings it is built with below (as resolution would call it)."""
+    for steps, horizon in ((4096, 100), (n_step, HORIZON)):
+        n = cls.default_n_envs(steps, horizon)
+        _require(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 1,
+            plugin,
+            "default_n_envs",
+            f"default_n_envs({steps}, {horizon}) = {n!r}, not a positive int",
+        )
+    dumped = params.model_dump(mode="json") | dict(params.model_extra or {})
+    try:
+        cls.validate_iteration(dumped, n_step, n_envs)
+    except ValueError as exc:
+        raise PluginCheckError(
+            plugin,
+            "validate_iteration",
+            f"validate_iteration(params, {n_step}, {n_envs}) refuses the params the check "
+            f"builds the agent with: {exc}",
+        ) from exc
 
 
 def check_agent(
@@ -894,15 +996,17 @@ def check_agent(
     """Check an agent class against the contract; raise :class:`PluginCheckError`.
 
     The agent is built on the loop's VecEnv over :class:`SyntheticBatch` and learns
-    ``learn_steps`` env steps (0: none). Checked: ``predict`` gives one finite action per
-    observation; ``value``, when provided, one finite value per observation; ``save`` then
-    ``load`` into an agent built with another seed gives the same predictions and values, and
-    the loaded agent can learn on.
+    ``learn_steps`` env steps (0: none). Checked: ``default_n_envs`` gives a positive number of
+    envs, and ``validate_iteration`` accepts ``params`` for an iteration of ``n_envs`` x k
+    steps; ``predict`` gives one finite action per observation; ``value``, when provided, one
+    finite value per observation; ``save`` then ``load`` into an agent built with another seed
+    gives the same predictions and values, and the loaded agent can learn on.
     """
     from sprlcli.vecenv import CurriculumVecEnv
 
     plugin = _label("agent", cls)
     params = _validate_params(cls, params, plugin)
+    _check_agent_hooks(cls, params, n_envs, learn_steps or 64, plugin)
     context_rng = np.random.default_rng(seed)
 
     def build(s: int) -> Agent:

@@ -84,7 +84,7 @@ def _resolved(value: T | None, name: str) -> T:
 # kind it checked (warn_redundant_casts flags them once registry.load is typed per kind).
 def build_env(cfg: RunConfig) -> EnvPlugin:
     env_cls = cast("type[EnvPlugin]", registry.load("envs", cfg.env.name))
-    return env_cls(env_cls.Params.model_validate(cfg.env.params))
+    return env_cls.from_params(cfg.env.params)
 
 
 @dataclass
@@ -125,8 +125,7 @@ class Session:
             policy_fn=lambda obs: holder["agent"].predict(obs, deterministic=True),
             initial_obs_fn=env.initial_observations,
             steps_per_iteration=n_step,
-            # PLR / VDS bootstrap through time-limit ends but not through terminations.
-            extras={"horizon": env.horizon},
+            horizon=env.horizon,
         )
         curriculum = cur_cls(cur_cls.Params.model_validate(cfg.curriculum.params), ctx)
         space = env.context_space

@@ -3,12 +3,11 @@
 No RL: a known J(c) on the 2-D point-mass box [-4, 4] x [0.5, 8] has a learnable region
 where performance improves over time (or with practice) and is flat elsewhere; each method
 must move its sampling where its own criterion says (progress, intermediate difficulty,
-value loss, ensemble disagreement), and must resume exactly from its state_dict.
+value loss, ensemble disagreement). That each resumes exactly from its state is the plugin
+kit's check (tests/test_plugin_kit.py).
 """
 
 from __future__ import annotations
-
-import pickle
 
 import numpy as np
 import pytest
@@ -248,7 +247,8 @@ def fake_disagreement(c: np.ndarray) -> np.ndarray:
 
 
 def test_vds_samples_in_proportion_to_disagreement():
-    cur = VDS(VDS.Params(), make_ctx(0, extras={"vds_disagreement_fn": fake_disagreement}))
+    cur = VDS(VDS.Params(), make_ctx(0))
+    cur.disagreement_fn = fake_disagreement
     first = cur.sample(1000)
     assert np.linalg.norm(first.mean(0) - SPACE.low / 2 - SPACE.high / 2) < 0.5  # uniform
     info = cur.update(episodes(np.zeros((0, 2)), np.zeros(0)))
@@ -317,64 +317,11 @@ def test_vds_trains_its_ensemble_and_uses_it():
     )
 
 
-# --------------------------------------------------------------------------- state round trips
+# --------------------------------------------------------------------------- parameters
 
 
-def plr_make(seed):
-    return PLR(PLR.Params(buffer_size=20), make_ctx(seed, value_fn=lambda o: 0.1 * o[:, 0]))
-
-
-CASES = {
-    "alp_gmm": (
-        lambda seed: ALPGMM(ALPGMM.Params(n_rollout=40, k_max=4), make_ctx(seed)),
-        lambda cur, k: drive_alp_gmm(cur, 2, start=10 * k),
-    ),
-    "acl": (
-        lambda seed: ACL(ACL.Params(grid=5), make_ctx(seed)),
-        lambda cur, k: step(cur, c := cur.sample(40), np.where(in_region(c), 1.0 + k, 0.0)),
-    ),
-    "goal_gan": (
-        lambda seed: GoalGAN(
-            small_gan_params(n_rollout=10, gan_steps=5, pretrain_steps=5), make_ctx(seed)
-        ),
-        lambda cur, k: drive_goal_gan(cur, 2, np.random.default_rng(k)),
-    ),
-    "plr": (plr_make, lambda cur, k: drive_plr(cur, 40 + 3 * k)),
-    "vds": (
-        lambda seed: VDS(
-            VDS.Params(hidden=[16], n_candidates=50, n_ep=1, n_batch=4), vds_ctx(seed)
-        ),
-        lambda cur, k: (
-            drive_vds(cur, 70, seed=k),
-            cur.update(episodes(np.zeros((0, 2)), np.zeros(0))),
-        ),
-    ),
-}
-
-
-@pytest.mark.parametrize("name", sorted(CASES))
-def test_state_round_trip_gives_the_same_next_samples(name):
-    make, drive = CASES[name]
-    a = make(3)
-    drive(a, 0)
-    drive(a, 1)
-    rng_before = a.rng.bit_generator.state
-    a.snapshot()
-    assert a.rng.bit_generator.state == rng_before, "snapshot() must not draw from self.rng"
-    state = pickle.loads(pickle.dumps(a.state_dict()))
-    b = make(99)
-    b.load_state_dict(state)
-    np.testing.assert_array_equal(a.sample(13), b.sample(13))
-    # and they stay in lockstep through further learning
-    drive(a, 2)
-    drive(b, 2)
-    np.testing.assert_array_equal(a.sample(13), b.sample(13))
-    np.testing.assert_array_equal(a.snapshot().particles, b.snapshot().particles)
-
-
-@pytest.mark.parametrize("name", sorted(CASES))
-def test_params_forbid_unknown_keys(name):
-    cls = type(CASES[name][0](0)) if name != "goal_gan" else GoalGAN
+@pytest.mark.parametrize("cls", [ACL, ALPGMM, GoalGAN, PLR, VDS])
+def test_params_forbid_unknown_keys(cls):
     with pytest.raises(ValueError):
         cls.Params(not_a_param=1)
 
@@ -383,9 +330,9 @@ def test_plr_bootstraps_only_at_the_time_limit():
     """With the horizon known, an episode cut at it bootstraps from V(s_T) (adding gamma V to
     the last advantage); without it every episode end counts as a termination."""
 
-    def score(extras: dict) -> float:
+    def score(horizon: int | None) -> float:
         vf = lambda o: np.ones(len(o))  # noqa: E731 - a critic that is too low: rewards are 2
-        cur = PLR(PLR.Params(lam=1.0), make_ctx(0, value_fn=vf, extras=extras))
+        cur = PLR(PLR.Params(lam=1.0), make_ctx(0, value_fn=vf, horizon=horizon))
         c = np.array([[1.0, 2.0]])
         for t in range(5):
             obs = np.array([[1.0, 2.0, t]])
@@ -399,8 +346,8 @@ def test_plr_bootstraps_only_at_the_time_limit():
 
     adv_trunc = advantages(np.full(5, 1.95))
     adv_term = advantages(np.array([1.95, 1.95, 1.95, 1.95, 1.0]))
-    assert score({"horizon": 5}) == pytest.approx(adv_trunc.mean())
-    assert score({}) == pytest.approx(adv_term.mean())
+    assert score(5) == pytest.approx(adv_trunc.mean())
+    assert score(None) == pytest.approx(adv_term.mean())
 
 
 # --------------------------------------------------------------------------- review fixes

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import json
 
 import numpy as np
@@ -148,20 +147,6 @@ def test_update_log_is_json_serialisable():
     info = run(cur, j_wide_gates, 1)[0]
     json.dumps(info)
     assert {"phase", "w2_to_mu", "performance", "target_move", "n_repaired"} <= set(info)
-
-
-def test_state_round_trip_gives_the_same_next_samples_and_update():
-    cur = CURROT(small(), make_ctx(MU1, 5))
-    run(cur, j_wide_gates, 2)
-    state = copy.deepcopy(cur.state_dict())
-    other = CURROT(small(), make_ctx(MU1, 99))
-    other.load_state_dict(copy.deepcopy(state))
-    np.testing.assert_array_equal(other.buffer, cur.buffer)
-    np.testing.assert_array_equal(other.sample(20), cur.sample(20))
-    run(cur, j_wide_gates, 1)
-    run(other, j_wide_gates, 1)
-    np.testing.assert_array_equal(other.particles, cur.particles)
-    np.testing.assert_array_equal(other.snapshot().particles, cur.snapshot().particles)
 
 
 def test_small_steps_accumulate_on_a_finite_support():

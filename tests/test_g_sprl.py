@@ -19,7 +19,7 @@ from sprl_curricula.g_sprl import (
     unpack,
 )
 
-from sprlcli.api import CurriculumContext, EpisodeBatch
+from sprlcli.api import EpisodeBatch
 from sprlcli.contexts import (
     Atoms,
     ContextSpace,
@@ -28,6 +28,7 @@ from sprlcli.contexts import (
     Uniform,
     sample_gaussian_in_box,
 )
+from sprlcli.testing import make_curriculum_context
 
 SPACE = ContextSpace(low=np.array([-4.0, 0.5]), high=np.array([4.0, 8.0]), names=("pos", "width"))
 MODES = np.array([[-3.0, 0.5], [3.0, 0.5]])
@@ -44,13 +45,7 @@ def learning_agent(c: np.ndarray, k: int) -> np.ndarray:
 
 
 def make(target, seed=0, **params) -> GSPRL:
-    ctx = CurriculumContext(
-        space=SPACE,
-        target=target,
-        initial=lambda family: INIT,
-        rng=np.random.default_rng(seed),
-        gamma=0.95,
-    )
+    ctx = make_curriculum_context(SPACE, target, INIT, seed, gamma=0.95)
     return GSPRL(GSPRLParams(**params), ctx)
 
 
@@ -275,23 +270,6 @@ def test_snapshot_does_not_consume_the_rng():
     assert np.allclose(snap.extra["cov"], INIT.cov)
     assert np.array_equal(a.sample(10), b.sample(10))
     assert np.array_equal(a.snapshot().particles, b.snapshot().particles)
-
-
-def test_state_round_trip_gives_the_same_next_samples_and_update():
-    a = make(MU2, seed=3, **POINT_MASS)
-    run(a, learning_agent, 4)
-    b = make(MU2, seed=99, **POINT_MASS)
-    b.load_state_dict(a.state_dict())
-    assert np.array_equal(a.sample(25), b.sample(25))
-    c = SPACE.uniform(40, np.random.default_rng(7))
-    batch = episodes(c, learning_agent(c, 4))
-    infos = []
-    for cur in (a, b):
-        cur.observe(batch)
-        infos.append(cur.update(batch))
-    assert infos[0] == infos[1]
-    assert np.array_equal(a.mean, b.mean) and np.array_equal(a.chol, b.chol)
-    assert np.array_equal(a.sample(10), b.sample(10))
 
 
 def test_update_log_is_json_serialisable():

@@ -10,8 +10,9 @@ from scipy.optimize import minimize
 from scipy.special import logsumexp
 from sprl_curricula.np_sprl import NPSPRL, NPSPRLParams, entropy, kl, np_sprl_step
 
-from sprlcli.api import CurriculumContext, EpisodeBatch
+from sprlcli.api import EpisodeBatch
 from sprlcli.contexts import Atoms, ContextSpace, Empirical, Gaussian, GaussianMixture, Uniform
+from sprlcli.testing import make_curriculum_context
 
 SPACE = ContextSpace(low=np.array([-4.0, 0.5]), high=np.array([4.0, 8.0]), names=("pos", "width"))
 MODES = np.array([[-3.0, 0.5], [3.0, 0.5]])
@@ -26,13 +27,7 @@ def wide_gates(c: np.ndarray) -> np.ndarray:
 
 def make(target, seed=0, init=None, space=SPACE, **params) -> NPSPRL:
     init = Uniform(space.low, space.high) if init is None else init
-    ctx = CurriculumContext(
-        space=space,
-        target=target,
-        initial=lambda family: init,
-        rng=np.random.default_rng(seed),
-        gamma=0.95,
-    )
+    ctx = make_curriculum_context(space, target, init, seed, gamma=0.95)
     return NPSPRL(NPSPRLParams(**params), ctx)
 
 
@@ -232,22 +227,6 @@ def test_finite_support_cells_are_the_support_points():
     cur.observe(batch)
     info = cur.update(batch)
     assert info["accepted"] and cur.estimator.__class__.__name__ == "WindowEstimator"
-
-
-def test_state_round_trip_gives_the_same_next_samples_and_update():
-    a = make(MU1, seed=3, entropy_lower_bound=4.0)
-    run(a, wide_gates, 3, np.random.default_rng(1))
-    state = a.state_dict()
-    b = make(MU1, seed=99, entropy_lower_bound=4.0)
-    b.load_state_dict(state)
-    assert np.array_equal(a.sample(25), b.sample(25))
-    c = SPACE.uniform(40, np.random.default_rng(7))
-    batch = episodes(c, wide_gates(c))
-    for cur in (a, b):
-        cur.observe(batch)
-        cur.update(batch)
-    assert np.array_equal(a.log_p, b.log_p)
-    assert np.array_equal(a.sample(10), b.sample(10))
 
 
 def test_snapshot_is_cells_with_probabilities():

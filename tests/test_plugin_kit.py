@@ -70,7 +70,7 @@ def test_every_installed_agent_passes_the_kit(name):
 
 def test_context_fixture_fills_what_the_loop_would_give():
     ctx = make_curriculum_context(seed=3)
-    assert ctx.space is SPACE and ctx.gamma == 0.95 and ctx.extras == {"horizon": 4}
+    assert ctx.space is SPACE and ctx.gamma == 0.95 and ctx.horizon == 4
     c = ctx.space.uniform(5, np.random.default_rng(0))
     s0 = ctx.initial_obs_fn(c, ctx.rng)
     assert s0.shape == (5, 3)
@@ -80,18 +80,17 @@ def test_context_fixture_fills_what_the_loop_would_give():
     env_ctx = make_curriculum_context(env=PointMassPlugin)
     plugin = PointMassPlugin(PointMassPlugin.Params())
     assert env_ctx.space == plugin.context_space and env_ctx.gamma == PointMassPlugin.gamma
-    assert env_ctx.extras == {"horizon": PointMassPlugin.horizon}
+    assert env_ctx.horizon == PointMassPlugin.horizon
     np.testing.assert_allclose(env_ctx.initial_obs_fn(c, None)[:, -2:], c, rtol=1e-6)
 
 
 # --------------------------------------------------------------------------- broken plugins
 
 
-class _Tiny(Curriculum):
-    """Uniform samples shifted by a counter that update() advances: a stateful curriculum."""
+class _UndeclaredShift(Curriculum[PluginParams]):
+    """Uniform samples shifted by a counter that update() advances, its state undeclared."""
 
     api_version = API_VERSION
-    Params = PluginParams
 
     def __init__(self, params, ctx) -> None:
         super().__init__(params, ctx)
@@ -106,15 +105,11 @@ class _Tiny(Curriculum):
         self.shift += 1.0
         return {}
 
-    def snapshot(self) -> Snapshot:
-        return Snapshot(particles=self.ctx.space.uniform(10, np.random.default_rng(0)))
 
-    def state_dict(self) -> dict:
-        return {**super().state_dict(), "shift": self.shift}
+class _Tiny(_UndeclaredShift):
+    """The stateful reference curriculum: its counter declared."""
 
-    def load_state_dict(self, state: dict) -> None:
-        super().load_state_dict(state)
-        self.shift = state["shift"]
+    state_fields = ("shift",)
 
 
 class _SnapshotDraws(_Tiny):
@@ -123,11 +118,30 @@ class _SnapshotDraws(_Tiny):
 
 
 class _ForgetsShift(_Tiny):
+    """Overrides the state methods (as a v1 curriculum did) and keeps only the RNG."""
+
     def state_dict(self) -> dict:
-        return Curriculum.state_dict(self)
+        return {"rng": self.rng.bit_generator.state}
 
     def load_state_dict(self, state: dict) -> None:
-        Curriculum.load_state_dict(self, state)
+        self.rng.bit_generator.state = state["rng"]
+
+
+class _HiddenShift(_UndeclaredShift):
+    """The undeclared counter hides in an object the field check cannot compare: the next
+    samples tell."""
+
+    @property
+    def shift(self) -> float:
+        return self.box.shift
+
+    @shift.setter
+    def shift(self, value: float) -> None:
+        self.box = types.SimpleNamespace(shift=value)
+
+
+class _NoSuchField(_Tiny):
+    state_fields = ("shfit",)
 
 
 class _OutOfBox(_Tiny):
@@ -153,7 +167,10 @@ class _EmptyBatchFails(_Tiny):
     ("cls", "prop"),
     [
         (_SnapshotDraws, "snapshot keeps the rng"),
-        (_ForgetsShift, "state round trip"),
+        (_ForgetsShift, "state fields round trip"),
+        (_UndeclaredShift, "state fields round trip"),
+        (_HiddenShift, "state round trip"),
+        (_NoSuchField, "state_fields"),
         (_OutOfBox, "sample"),
         (_BadWeights, "snapshot"),
         (_EmptyBatchFails, "empty update"),
@@ -255,7 +272,7 @@ def typo_env(monkeypatch):
 
 
 def test_plugins_check_reports_curriculum_table_typos(typo_env, capfd):
-    problems = registry.curriculum_table_problems(_TypoTable, "typo_env")
+    problems = registry.env_table_problems(_TypoTable, "typo_env")
     assert len(problems) == 2, problems
     assert "env 'typo_env' curriculum_table['wb_sprll']" in problems[0]
     assert "Did you mean 'wb_sprl'?" in problems[0]

@@ -10,7 +10,7 @@ import types
 import pytest
 
 from sprlcli import registry
-from sprlcli.api import API_VERSION, Curriculum, PluginParams, Snapshot
+from sprlcli.api import API_VERSION, DEPRECATED_API_VERSIONS, Curriculum, PluginParams, Snapshot
 from sprlcli.errors import PluginError
 
 
@@ -57,7 +57,13 @@ class GoodCurriculum(Curriculum):
 
 
 class OldCurriculum(GoodCurriculum):
-    api_version = API_VERSION - 1
+    api_version = 0  # older than any version this sprl still loads
+
+
+class V1Curriculum(GoodCurriculum):
+    """As a plugin written for API version 1 declares itself."""
+
+    api_version = 1
 
 
 class Incomplete(Curriculum):
@@ -69,6 +75,7 @@ def fake_module(monkeypatch):
     mod = types.ModuleType("fake_sprl_plugins")
     mod.Good = GoodCurriculum
     mod.Old = OldCurriculum
+    mod.V1 = V1Curriculum
     mod.Incomplete = Incomplete
     mod.NotAClass = 42
     monkeypatch.setitem(sys.modules, "fake_sprl_plugins", mod)
@@ -117,7 +124,7 @@ def test_unknown_name_suggests_the_closest(monkeypatch, fake_module):
     ("value", "cause"),
     [
         ("fake_sprl_plugins:Old", "api_version"),
-        ("fake_sprl_plugins:Incomplete", "does not implement sample, snapshot"),
+        ("fake_sprl_plugins:Incomplete", "does not implement sample"),
         ("fake_sprl_plugins:NotAClass", "subclass of sprlcli.api.Curriculum"),
         ("fake_sprl_plugins:Missing", "AttributeError"),
         ("no_such_module_xyz:Thing", "ModuleNotFoundError"),
@@ -130,6 +137,18 @@ def test_broken_plugin_message_names_everything(monkeypatch, fake_module, value,
     msg = exc.value.message
     for part in ("sprl.curricula", "'broken'", "dist-b", "9.9", value, cause):
         assert part in msg, (part, msg)
+
+
+def test_a_v1_plugin_loads_with_a_notice_naming_it_and_its_distribution(monkeypatch, fake_module):
+    assert API_VERSION == 2 and 1 in DEPRECATED_API_VERSIONS
+    _fake_entry_points(monkeypatch, [("v1", "fake_sprl_plugins:V1", "dist-c")])
+    with pytest.warns(registry.PluginDeprecationWarning) as caught:
+        assert registry.load("curricula", "v1") is V1Curriculum
+    (notice,) = [str(w.message) for w in caught]
+    assert "\n" not in notice and "curriculum 'v1'" in notice and "dist-c 9.9" in notice
+    assert "version 1" in notice and "version 2" in notice
+    with pytest.warns(registry.PluginDeprecationWarning):
+        assert registry.check("curricula")[0].ok  # it still passes `sprl plugins check`
 
 
 def test_check_reports_broken_and_good(monkeypatch, fake_module):

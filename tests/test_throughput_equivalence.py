@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from sprl_agents.sb3 import PPOAgent, SACAgent
 from sprl_envs.point_mass import (
     ACTION_GAIN,
     DT,
@@ -29,7 +30,7 @@ from sprl_envs.point_mass import (
 )
 
 from sprlcli.api import BatchEnv, EpisodeBatch, GymBatchEnv
-from sprlcli.config import RunConfig, default_n_envs, resolve
+from sprlcli.config import RunConfig, resolve
 from sprlcli.training import Session
 from sprlcli.vecenv import CurriculumVecEnv
 
@@ -241,12 +242,12 @@ def test_default_n_envs_for_ppo_keeps_every_rollout_at_least_one_horizon_long():
         cfg = RunConfig.model_validate({"env": {"name": env}, "train": train})
         return resolve(cfg, "test").train.n_envs
 
-    assert default_n_envs("ppo", 4096, 100) == 32  # point-mass: rollouts of 128 steps
-    assert default_n_envs("ppo", 10000, 200) == 16  # maze: 32 does not divide; 625 steps
-    assert default_n_envs("ppo", 2048, 100) == 16  # 2048 / 32 = 64 < one horizon
-    assert default_n_envs("ppo", 3000, 100) == 8  # neither divides n_step
-    assert default_n_envs("ppo", 1024, 100) == 8  # rollouts of 64 < one horizon
-    assert default_n_envs("sac", 20000, 100) == 8  # replay ratio counts vectorised steps
+    assert PPOAgent.default_n_envs(4096, 100) == 32  # point-mass: rollouts of 128 steps
+    assert PPOAgent.default_n_envs(10000, 200) == 16  # maze: 32 does not divide; 625 steps
+    assert PPOAgent.default_n_envs(2048, 100) == 16  # 2048 / 32 = 64 < one horizon
+    assert PPOAgent.default_n_envs(3000, 100) == 8  # neither divides n_step
+    assert PPOAgent.default_n_envs(1024, 100) == 8  # rollouts of 64 < one horizon
+    assert SACAgent.default_n_envs(20000, 100) == 8  # replay ratio counts vectorised steps
     assert n_envs("point_mass") == 32
     assert n_envs("maze") == 16
     assert n_envs("point_mass", steps_per_iteration=512) == 8

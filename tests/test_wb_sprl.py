@@ -216,19 +216,6 @@ def test_w2_to_mu_is_logged_every_w2_every_updates_and_resumes_counting(monkeypa
     assert ["w2_to_mu" in i for i in run(other, j_wide_gates, 3)] == [False, False, True]
 
 
-def test_state_round_trip_gives_the_same_next_samples_and_update():
-    cur = WBSPRL(small(), make_ctx(MU1, 6))
-    run(cur, j_wide_gates, 2)
-    state = copy.deepcopy(cur.state_dict())
-    other = WBSPRL(small(), make_ctx(MU1, 99))
-    other.load_state_dict(copy.deepcopy(state))
-    np.testing.assert_array_equal(other.snapshot().particles, cur.snapshot().particles)
-    np.testing.assert_array_equal(other.sample(20), cur.sample(20))
-    a, b = run(cur, j_wide_gates, 1)[0], run(other, j_wide_gates, 1)[0]
-    assert a["beta"] == b["beta"]
-    np.testing.assert_array_equal(other.particles, cur.particles)
-
-
 def test_monge_maps_come_from_the_ot_toolkit():
     # Guard that the toolkit is the one in use (not a private copy) and maps equal sets to a
     # permutation of the targets.

@@ -16,7 +16,7 @@ import math
 import os
 import re
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -370,16 +370,34 @@ class PPOAgent(SB3Agent):
     algo = PPO
     sb3_optimizer_defaults: ClassVar[dict[str, Any]] = {"eps": 1e-5}  # ActorCriticPolicy's
 
-    @staticmethod
-    def validate_iteration(params: dict[str, Any], steps_per_iteration: int, n_envs: int) -> None:
-        """An explicit n_steps must make one rollout of exactly steps_per_iteration steps."""
+    @classmethod
+    def default_n_envs(cls, n_step: int, horizon: int) -> int:
+        """32 or 16 envs when they fit the iteration, else 8.
+
+        PPO collects one rollout of ``n_step`` env steps per iteration whatever ``n_envs`` is
+        (``n_steps = n_step // n_envs``), so more envs cut the per-step overhead of the loop
+        (one policy forward and SB3's bookkeeping per vectorised step) but also cut every
+        env's rollout into shorter pieces, each ending in a bootstrapped (biased, early in
+        training) GAE tail. The largest of 32 and 16 that divides ``n_step`` and leaves every
+        env a rollout of at least one horizon is used (point-mass: 32, 128 >= 100 steps; maze:
+        16, 625 >= 200): over 12 seeds x 30 point-mass iterations, 16 and 32 envs learn alike
+        within seed noise while 64 (rollouts of 64 < 100 steps) lags (docs/performance.md).
+        """
+        for n in (32, 16):
+            if n_step % n == 0 and n_step // n >= horizon:
+                return n
+        return super().default_n_envs(n_step, horizon)
+
+    @classmethod
+    def validate_iteration(cls, params: Mapping[str, Any], n_step: int, n_envs: int) -> None:
+        """An explicit n_steps must make one rollout of exactly n_step env steps."""
         n_steps = params.get("n_steps")
-        if n_steps is not None and n_steps * n_envs != steps_per_iteration:
+        if n_steps is not None and n_steps * n_envs != n_step:
             raise ValueError(
                 f"agent.n_steps={n_steps} x train.n_envs={n_envs} = {n_steps * n_envs} env "
-                f"steps per rollout, but train.steps_per_iteration={steps_per_iteration}: PPO "
+                f"steps per rollout, but train.steps_per_iteration={n_step}: PPO "
                 "would then collect a different number of steps per iteration. Leave n_steps "
-                f"unset (it becomes {steps_per_iteration // n_envs}) or make them agree."
+                f"unset (it becomes {n_step // n_envs}) or make them agree."
             )
 
     def constructor_kwargs(self, params: SB3Params, ctx: AgentContext) -> dict[str, Any]:
@@ -399,7 +417,11 @@ class PPOAgent(SB3Agent):
 
 class SACAgent(SB3Agent):
     """SAC (Haarnoja et al., 2018). V(s) is estimated as min_k Q_k(s, pi(s)) with the
-    deterministic policy action. The replay buffer is checkpointed with the weights."""
+    deterministic policy action. The replay buffer is checkpointed with the weights.
+
+    SB3 counts ``train_freq`` in vectorised steps, so ``n_envs`` would change the replay ratio
+    were ``gradient_steps`` not n_envs (below): SAC keeps the base default of 8 envs.
+    """
 
     Params = SACParams
     algo = SAC

@@ -15,17 +15,9 @@ import numpy as np
 from pydantic import Field
 from scipy.special import logsumexp, softmax
 
-from sprlcli.api import (
-    API_VERSION,
-    Curriculum,
-    CurriculumContext,
-    EpisodeBatch,
-    PluginParams,
-    Snapshot,
-)
+from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
 from sprlcli.contexts import grid_cells
-
-from ._baselines import SNAPSHOT_SAMPLES, EpisodeValue, episode_values, snapshot_rng
+from sprlcli.estimators import EpisodeValue, episode_values
 
 
 def exp3s_policy(w: np.ndarray, eps: float) -> np.ndarray:
@@ -74,30 +66,31 @@ def cell_of(contexts: np.ndarray, centers: np.ndarray) -> np.ndarray:
     return np.argmin(d2, axis=1)
 
 
-class ACL(Curriculum):
+class ACLParams(PluginParams):
+    """ACL's parameters (defaults: the paper's appendix D)."""
+
+    eta: float = Field(0.01, gt=0.0, description="eta: Exp3.S step size of the arm weights")
+    eps: float = Field(0.2, ge=0.0, le=1.0, description="epsilon: uniform exploration share")
+    grid: int | list[int] | None = Field(
+        None, description="cells per axis (default: the space's grid, then 50)"
+    )
+    beta: float = Field(0.0, ge=0.0, description="Exp3.S reward offset beta (Graves: 0)")
+    alpha: float | None = Field(
+        None, ge=0.0, le=1.0, description="Exp3.S weight sharing alpha (None: 1 / t)"
+    )
+    value: EpisodeValue = Field(
+        "discounted_return", description="episode value R whose progress is the reward"
+    )
+
+
+class ACL(Curriculum[ACLParams]):
     """Exp3.S over grid cells with min/max-normalised absolute learning progress."""
 
     display_name = "ACL"
+    state_fields = ("w", "last_value", "r_min", "r_max", "t", "n_plays", "_log")
 
-    api_version = API_VERSION
-
-    class Params(PluginParams):
-        eta: float = Field(0.01, gt=0.0, description="eta: Exp3.S step size of the arm weights")
-        eps: float = Field(0.2, ge=0.0, le=1.0, description="epsilon: uniform exploration share")
-        grid: int | list[int] | None = Field(
-            None, description="cells per axis (default: the space's grid, then 50)"
-        )
-        beta: float = Field(0.0, ge=0.0, description="Exp3.S reward offset beta (Graves: 0)")
-        alpha: float | None = Field(
-            None, ge=0.0, le=1.0, description="Exp3.S weight sharing alpha (None: 1 / t)"
-        )
-        value: EpisodeValue = Field(
-            "discounted_return", description="episode value R whose progress is the reward"
-        )
-
-    def __init__(self, params: Params, ctx: CurriculumContext) -> None:
+    def __init__(self, params: ACLParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
-        self.params: ACL.Params = params
         self.centers, self.half_widths, _ = grid_cells(ctx.space, params.grid)
         k = len(self.centers)
         self.w = np.zeros(k)
@@ -111,13 +104,10 @@ class ACL(Curriculum):
     def policy(self) -> np.ndarray:
         return exp3s_policy(self.w, self.params.eps)
 
-    def _draw(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        cells = rng.choice(len(self.centers), size=n, p=self.policy())
-        u = rng.uniform(-1.0, 1.0, size=(n, self.ctx.space.dim))
-        return self.ctx.space.project(self.centers[cells] + u * self.half_widths)
-
     def sample(self, n: int) -> np.ndarray:
-        return self._draw(n, self.rng)
+        cells = self.rng.choice(len(self.centers), size=n, p=self.policy())
+        u = self.rng.uniform(-1.0, 1.0, size=(n, self.ctx.space.dim))
+        return self.ctx.space.project(self.centers[cells] + u * self.half_widths)
 
     def observe(self, batch: EpisodeBatch) -> None:
         if len(batch) == 0:
@@ -159,29 +149,8 @@ class ACL(Curriculum):
         }
 
     def snapshot(self) -> Snapshot:
+        # Samples of the policy over cells (the base class's), with the cells' probabilities.
         return Snapshot(
-            particles=self._draw(SNAPSHOT_SAMPLES, snapshot_rng()),
+            particles=super().snapshot().particles,
             extra={"cell_centers": self.centers, "cell_probabilities": self.policy()},
         )
-
-    def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        state.update(
-            w=self.w.copy(),
-            last_value=self.last_value.copy(),
-            r_min=self.r_min,
-            r_max=self.r_max,
-            t=self.t,
-            n_plays=self.n_plays.copy(),
-            log=list(self._log),
-        )
-        return state
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.w = np.array(state["w"], dtype=float)
-        self.last_value = np.array(state["last_value"], dtype=float)
-        self.r_min, self.r_max = float(state["r_min"]), float(state["r_max"])
-        self.t = int(state["t"])
-        self.n_plays = np.array(state["n_plays"], dtype=int)
-        self._log = list(state["log"])

@@ -16,18 +16,10 @@ import numpy as np
 from pydantic import Field
 from scipy.spatial import cKDTree
 from sklearn.mixture import GaussianMixture
-from threadpoolctl import threadpool_limits
 
-from sprlcli.api import (
-    API_VERSION,
-    Curriculum,
-    CurriculumContext,
-    EpisodeBatch,
-    PluginParams,
-    Snapshot,
-)
-
-from ._baselines import SNAPSHOT_SAMPLES, EpisodeValue, episode_values, snapshot_rng
+from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
+from sprlcli.estimators import EpisodeValue, episode_values
+from sprlcli.threads import single_threaded
 
 
 def absolute_learning_progress(
@@ -63,7 +55,7 @@ def fit_gmm_by_aic(
     """Fit one GMM per k in ``ks`` (k <= number of points) and keep the lowest-AIC one."""
     models, aics = [], []
     # A few hundred points: BLAS threads only add overhead and contend with the agent's.
-    with threadpool_limits(limits=1):
+    with single_threaded():
         for k in ks:
             if k > len(data):
                 break
@@ -102,31 +94,34 @@ def sample_alp_gmm(
     return np.clip(out, low, high)
 
 
-class ALPGMM(Curriculum):
+class ALPGMMParams(PluginParams):
+    """ALP-GMM's parameters (defaults: Portelas et al.'s)."""
+
+    p_rand: float = Field(0.2, ge=0.0, le=1.0, description="p_rand: share of uniform samples")
+    n_rollout: int = Field(
+        100, ge=2, description="n_rollout: episodes between GMM fits (and bootstrap length)"
+    )
+    s_buffer: int = Field(
+        500, ge=1, description="s_buffer: past episodes kept for the nearest-neighbour ALP"
+    )
+    k_min: int = Field(2, ge=1, description="smallest number of mixture components tried")
+    k_max: int = Field(10, ge=1, description="largest number of mixture components tried")
+    n_init: int = Field(1, ge=1, description="EM restarts per fitted mixture")
+    value: EpisodeValue = Field(
+        "discounted_return", description="episode value R whose progress is measured"
+    )
+
+
+class ALPGMM(Curriculum[ALPGMMParams]):
     """Absolute-learning-progress Gaussian mixture teacher."""
 
     display_name = "ALP-GMM"
+    # The episodes seen, then the fitted mixture (None until the first fit).
+    state_fields = ("hist_contexts", "hist_values", "fit_data", "n_episodes", "_fits")
+    state_fields += ("gmm_weights", "gmm_means", "gmm_covariances")
 
-    api_version = API_VERSION
-
-    class Params(PluginParams):
-        p_rand: float = Field(0.2, ge=0.0, le=1.0, description="p_rand: share of uniform samples")
-        n_rollout: int = Field(
-            100, ge=2, description="n_rollout: episodes between GMM fits (and bootstrap length)"
-        )
-        s_buffer: int = Field(
-            500, ge=1, description="s_buffer: past episodes kept for the nearest-neighbour ALP"
-        )
-        k_min: int = Field(2, ge=1, description="smallest number of mixture components tried")
-        k_max: int = Field(10, ge=1, description="largest number of mixture components tried")
-        n_init: int = Field(1, ge=1, description="EM restarts per fitted mixture")
-        value: EpisodeValue = Field(
-            "discounted_return", description="episode value R whose progress is measured"
-        )
-
-    def __init__(self, params: Params, ctx: CurriculumContext) -> None:
+    def __init__(self, params: ALPGMMParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
-        self.params: ALPGMM.Params = params
         d = ctx.space.dim
         self.hist_contexts = np.zeros((0, d))  # the s_buffer most recent (c, R)
         self.hist_values = np.zeros(0)
@@ -138,8 +133,8 @@ class ALPGMM(Curriculum):
         self._fits: list[dict[str, Any]] = []
 
     # ------------------------------------------------------------------ sampling
-    def _draw(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        space = self.ctx.space
+    def sample(self, n: int) -> np.ndarray:
+        space, rng = self.ctx.space, self.rng
         if self.gmm_means is None:
             return space.uniform(n, rng)
         out = sample_alp_gmm(self.gmm_means, self.gmm_covariances, n, rng, space.low, space.high)
@@ -147,9 +142,6 @@ class ALPGMM(Curriculum):
         if rand.any():
             out[rand] = space.uniform(int(rand.sum()), rng)
         return space.project(out)
-
-    def sample(self, n: int) -> np.ndarray:
-        return self._draw(n, self.rng)
 
     # ------------------------------------------------------------------ learning
     def observe(self, batch: EpisodeBatch) -> None:
@@ -197,36 +189,13 @@ class ALPGMM(Curriculum):
 
     # ------------------------------------------------------------------ io
     def snapshot(self) -> Snapshot:
-        extra: dict[str, np.ndarray] = {}
-        if self.gmm_means is not None:
-            extra = {
-                "gmm_weights": self.gmm_weights,
-                "gmm_means": self.gmm_means,
-                "gmm_covariances": self.gmm_covariances,
-            }
-        return Snapshot(particles=self._draw(SNAPSHOT_SAMPLES, snapshot_rng()), extra=extra)
-
-    def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        state.update(
-            hist_contexts=self.hist_contexts.copy(),
-            hist_values=self.hist_values.copy(),
-            fit_data=self.fit_data.copy(),
-            n_episodes=self.n_episodes,
-            gmm_weights=None if self.gmm_weights is None else self.gmm_weights.copy(),
-            gmm_means=None if self.gmm_means is None else self.gmm_means.copy(),
-            gmm_covariances=None if self.gmm_covariances is None else self.gmm_covariances.copy(),
-            fits=list(self._fits),
-        )
-        return state
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.hist_contexts = np.array(state["hist_contexts"], dtype=float)
-        self.hist_values = np.array(state["hist_values"], dtype=float)
-        self.fit_data = np.array(state["fit_data"], dtype=float)
-        self.n_episodes = int(state["n_episodes"])
-        for key in ("gmm_weights", "gmm_means", "gmm_covariances"):
-            v = state[key]
-            setattr(self, key, None if v is None else np.array(v, dtype=float))
-        self._fits = list(state["fits"])
+        # Samples of the mixture (the base class's), with the mixture itself once fitted.
+        particles = super().snapshot().particles
+        if self.gmm_means is None:
+            return Snapshot(particles=particles)
+        mixture = {
+            "gmm_weights": self.gmm_weights,
+            "gmm_means": self.gmm_means,
+            "gmm_covariances": self.gmm_covariances,
+        }
+        return Snapshot(particles=particles, extra=mixture)

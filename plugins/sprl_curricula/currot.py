@@ -17,14 +17,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
 
 from sprl_curricula.particles import ParticleCurriculum
 from sprlcli import ot
-from sprlcli.api import API_VERSION, CurriculumContext, EpisodeBatch, PluginParams
+from sprlcli.api import CurriculumContext, EpisodeBatch, PluginParams
 from sprlcli.estimators import EstimatorParams, episode_values
 
 PerfFn = Callable[[np.ndarray], np.ndarray]
@@ -131,14 +131,11 @@ class CURROTParams(PluginParams):
     estimator: EstimatorParams = Field(default_factory=EstimatorParams)
 
 
-class CURROT(ParticleCurriculum):
+class CURROT(ParticleCurriculum[CURROTParams]):
     """Constrained-OT curriculum with a success buffer (entry point ``currot``)."""
 
     display_name = "CURROT"
-
-    api_version: ClassVar[int] = API_VERSION
-    Params: ClassVar[type[PluginParams]] = CURROTParams
-    family: ClassVar[str] = "particles"
+    state_fields = ("buffer",)
 
     def __init__(self, params: CURROTParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
@@ -162,7 +159,7 @@ class CURROT(ParticleCurriculum):
 
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
         t0 = time.perf_counter()
-        p: CURROTParams = self.params
+        p = self.params
         predict = self.estimator.predict
         c = self.particles.copy()
         n = len(c)
@@ -222,12 +219,3 @@ class CURROT(ParticleCurriculum):
             **w2,
             "seconds": time.perf_counter() - t0,
         }
-
-    def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        state["buffer"] = self.buffer.copy()
-        return state
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.buffer = np.asarray(state["buffer"], dtype=float).reshape(-1, self.particles.shape[1])

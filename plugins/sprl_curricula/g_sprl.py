@@ -18,10 +18,9 @@ distribution from collapsing onto a very narrow mu too early.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import warnings
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 import torch
@@ -29,22 +28,14 @@ from pydantic import Field
 from scipy.linalg.lapack import dtrtri
 from scipy.optimize import BFGS, Bounds, NonlinearConstraint, minimize
 from scipy.special import gammaln
-from threadpoolctl import threadpool_limits
 
-from sprlcli.api import (
-    API_VERSION,
-    Curriculum,
-    CurriculumContext,
-    EpisodeBatch,
-    PluginParams,
-    Snapshot,
-)
+from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
 from sprlcli.contexts import Atoms, Distribution, Gaussian, GaussianMixture, sample_gaussian_in_box
 from sprlcli.errors import ConfigError
 from sprlcli.estimators import EstimatorParams, build_estimator
+from sprlcli.threads import single_threaded
 
 LOG_2PI = float(np.log(2 * np.pi))
-SNAPSHOT_SEED = 12345
 
 
 class GSPRLParams(PluginParams):
@@ -524,37 +515,17 @@ def solve_update(
     return (x if accepted else x_old.copy()), log
 
 
-@contextlib.contextmanager
-def single_threaded():
-    """Run tiny linear algebra on one thread (BLAS and torch), restoring the settings after.
-
-    Thread wake-ups dominate problems of this size: on a busy 2-core machine one update is up
-    to 10x slower with the default thread pools.
-    """
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with threadpool_limits(1):
-            yield
-    finally:
-        torch.set_num_threads(n)
-
-
 # --------------------------------------------------------------------------- the curriculum
 
 
-class GSPRL(Curriculum):
+class GSPRL(Curriculum[GSPRLParams]):
     """Gaussian self-paced curriculum, updated by eq. (3) with trust-constr."""
 
     display_name = "G-SPRL"
-
-    api_version: ClassVar[int] = API_VERSION
-    Params: ClassVar[type[PluginParams]] = GSPRLParams
-    family: ClassVar[str] = "gaussian"
+    state_fields = ("mean", "chol", "delta_reached", "n_updates", "estimator")
 
     def __init__(self, params: GSPRLParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
-        self.params: GSPRLParams = params
         init = ctx.initial("gaussian")
         if not isinstance(init, Gaussian):
             raise ConfigError(
@@ -571,13 +542,14 @@ class GSPRL(Curriculum):
             if lb.shape != (d,) or np.any(lb <= 0):
                 raise ConfigError(f"std_lower_bound must be {d} positive values, got {lb}")
             self.std_lb = lb
-        # A density stand-in for mu (built once, from a fixed seed, so it never moves).
+        # A density stand-in for mu (built once, from the fixed snapshot seed, so it never
+        # moves and draws nothing from self.rng).
         self.target = density_target(
             ctx.target,
             params.atom_std,
             params.atom_radius,
             params.kl_samples,
-            np.random.default_rng(SNAPSHOT_SEED),
+            self.snapshot_rng(),
         )
         self.estimator = build_estimator(params.estimator, ctx)
         self.delta_reached = False
@@ -605,7 +577,7 @@ class GSPRL(Curriculum):
 
     def kl_to_target(self) -> float:
         """KL(p || mu) of the current distribution (sample-based ones from a fixed seed)."""
-        fn = self._kl_fn(np.random.default_rng(SNAPSHOT_SEED))
+        fn = self._kl_fn(self.snapshot_rng())
         return fn.value_and_grad(self.mean, self.chol)[0]
 
     # -- loop hooks
@@ -664,7 +636,7 @@ class GSPRL(Curriculum):
 
     def snapshot(self) -> Snapshot:
         sp = self.ctx.space
-        rng = np.random.default_rng(SNAPSHOT_SEED)
+        rng = self.snapshot_rng()
         c = sample_gaussian_in_box(
             self.mean, self.chol, self.params.snapshot_samples, rng, sp.low, sp.high
         )
@@ -672,21 +644,3 @@ class GSPRL(Curriculum):
             particles=sp.project(c),
             extra={"mean": self.mean.copy(), "cov": self.chol @ self.chol.T},
         )
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            **super().state_dict(),
-            "mean": self.mean.copy(),
-            "chol": self.chol.copy(),
-            "delta_reached": self.delta_reached,
-            "n_updates": self.n_updates,
-            "estimator": self.estimator.state_dict(),
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.mean = np.asarray(state["mean"], dtype=float).copy()
-        self.chol = np.asarray(state["chol"], dtype=float).copy()
-        self.delta_reached = bool(state["delta_reached"])
-        self.n_updates = int(state["n_updates"])
-        self.estimator.load_state_dict(state["estimator"])

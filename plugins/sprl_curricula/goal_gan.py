@@ -23,21 +23,16 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 from sprlcli.api import (
-    API_VERSION,
+    SNAPSHOT_SAMPLES,
     Curriculum,
     CurriculumContext,
     EpisodeBatch,
     PluginParams,
     Snapshot,
 )
+from sprlcli.threads import single_threaded
 
-from ._baselines import (
-    SNAPSHOT_SAMPLES,
-    clone_torch_state,
-    snapshot_rng,
-    torch_seed_from,
-    torch_single_thread,
-)
+from ._baselines import seeded_torch
 
 # LSGAN targets of Florensa et al. (eq. 5): bad / generated -> a, good -> b, generator -> c.
 LSGAN_A, LSGAN_B, LSGAN_C = -1.0, 1.0, 1.0
@@ -97,7 +92,7 @@ def train_lsgan(
 ) -> tuple[float, float]:
     """``steps`` alternating discriminator / generator steps on minibatches drawn (with
     numpy randomness, so torch's global RNG is never used) from the labelled goals."""
-    with torch_single_thread():
+    with single_threaded(blas=False):
         return _train_lsgan(
             generator, discriminator, g_opt, d_opt, goals, labels, steps, batch_size, noise_dim, rng
         )
@@ -128,51 +123,51 @@ def _train_lsgan(
     return float(d_loss.detach()), float(g_loss.detach())
 
 
-class GoalGAN(Curriculum):
+class GoalGANParams(PluginParams):
+    """GoalGAN's parameters (defaults: Florensa et al.'s, as the paper uses them)."""
+
+    delta_noise: float = Field(
+        0.1, ge=0.0, description="delta_noise: goal noise std as a share of the box range"
+    )
+    n_rollout: int = Field(200, ge=1, description="n_rollout: labelled goals per GAN training")
+    p_success: float = Field(
+        0.3, ge=0.0, le=1.0, description="p_success: share of goals replayed from the buffer"
+    )
+    rollouts_per_goal: int = Field(2, ge=1, description="episodes per goal for its label")
+    r_min: float = Field(0.25, ge=0.0, le=1.0, description="R_min: lower GOID success rate")
+    r_max: float = Field(0.75, ge=0.0, le=1.0, description="R_max: upper GOID success rate")
+    generator_layers: list[int] = Field([256, 256], description="generator hidden sizes")
+    discriminator_layers: list[int] = Field([128, 128], description="discriminator hidden sizes")
+    noise_dim: int | None = Field(None, ge=1, description="size of z (default: context dim)")
+    gan_steps: int = Field(250, ge=1, description="GAN training steps per update")
+    pretrain_steps: int = Field(500, ge=0, description="GAN steps of the pretraining")
+    pretrain_samples: int = Field(1000, ge=1, description="initial contexts to pretrain on")
+    batch_size: int = Field(64, ge=1, description="GAN minibatch size")
+    lr: float = Field(1e-3, gt=0.0, description="RMSprop learning rate of both networks")
+    buffer_distance: float = Field(
+        0.01,
+        ge=0.0,
+        description="min distance (share of the box diagonal) between buffer goals",
+    )
+    value: Literal["success"] = Field(
+        "success", description="episode value labelled: GoalGAN labels success rates"
+    )
+
+
+class GoalGAN(Curriculum[GoalGANParams]):
     """Least-squares GoalGAN with GOID labels and a success-buffer replay."""
 
     display_name = "GoalGAN"
+    # The GAN, then the goals: mastered, queued, awaiting their rollouts, labelled.
+    state_fields = ("generator", "discriminator", "g_opt", "d_opt", "n_trainings", "_log")
+    state_fields += ("success_buffer", "queue", "pending", "goals", "labels")
 
-    api_version = API_VERSION
-
-    class Params(PluginParams):
-        delta_noise: float = Field(
-            0.1, ge=0.0, description="delta_noise: goal noise std as a share of the box range"
-        )
-        n_rollout: int = Field(200, ge=1, description="n_rollout: labelled goals per GAN training")
-        p_success: float = Field(
-            0.3, ge=0.0, le=1.0, description="p_success: share of goals replayed from the buffer"
-        )
-        rollouts_per_goal: int = Field(2, ge=1, description="episodes per goal for its label")
-        r_min: float = Field(0.25, ge=0.0, le=1.0, description="R_min: lower GOID success rate")
-        r_max: float = Field(0.75, ge=0.0, le=1.0, description="R_max: upper GOID success rate")
-        generator_layers: list[int] = Field([256, 256], description="generator hidden sizes")
-        discriminator_layers: list[int] = Field(
-            [128, 128], description="discriminator hidden sizes"
-        )
-        noise_dim: int | None = Field(None, ge=1, description="size of z (default: context dim)")
-        gan_steps: int = Field(250, ge=1, description="GAN training steps per update")
-        pretrain_steps: int = Field(500, ge=0, description="GAN steps of the pretraining")
-        pretrain_samples: int = Field(1000, ge=1, description="initial contexts to pretrain on")
-        batch_size: int = Field(64, ge=1, description="GAN minibatch size")
-        lr: float = Field(1e-3, gt=0.0, description="RMSprop learning rate of both networks")
-        buffer_distance: float = Field(
-            0.01,
-            ge=0.0,
-            description="min distance (share of the box diagonal) between buffer goals",
-        )
-        value: Literal["success"] = Field(
-            "success", description="episode value labelled: GoalGAN labels success rates"
-        )
-
-    def __init__(self, params: Params, ctx: CurriculumContext) -> None:
+    def __init__(self, params: GoalGANParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
-        self.params: GoalGAN.Params = params
         space = ctx.space
         self.range = space.high - space.low
         self.noise_dim = params.noise_dim or space.dim
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(torch_seed_from(self.rng))
+        with seeded_torch(self.rng):
             self.generator = GoalGenerator(
                 self.noise_dim, params.generator_layers, space.low, space.high
             )
@@ -208,7 +203,7 @@ class GoalGAN(Curriculum):
         """n goals: success-buffer replays (probability p_success) or G(z), plus noise."""
         p = self.params
         z = torch.as_tensor(rng.standard_normal((n, self.noise_dim)), dtype=torch.float32)
-        with torch.no_grad(), torch_single_thread():
+        with torch.no_grad(), single_threaded(blas=False):
             goals = self.generator(z).numpy().astype(float)
         if len(self.success_buffer):
             replay = rng.random(n) < p.p_success
@@ -294,45 +289,13 @@ class GoalGAN(Curriculum):
 
     # ------------------------------------------------------------------ io
     def snapshot(self) -> Snapshot:
+        # Fresh goals, not sample(): that would hand out (and so move) the queued ones.
         return Snapshot(
-            particles=self._new_goals(SNAPSHOT_SAMPLES, snapshot_rng()),
+            particles=self._new_goals(SNAPSHOT_SAMPLES, self.snapshot_rng()),
             extra={"success_buffer": self.success_buffer.copy()},
         )
-
-    def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        state.update(
-            generator=clone_torch_state(self.generator.state_dict()),
-            discriminator=clone_torch_state(self.discriminator.state_dict()),
-            g_opt=clone_torch_state(self.g_opt.state_dict()),
-            d_opt=clone_torch_state(self.d_opt.state_dict()),
-            success_buffer=self.success_buffer.copy(),
-            queue=[g.copy() for g in self.queue],
-            pending={k: list(v) for k, v in self.pending.items()},
-            goals=[g.copy() for g in self.goals],
-            labels=list(self.labels),
-            n_trainings=self.n_trainings,
-            log=list(self._log),
-        )
-        return state
 
     def episodes_abandoned(self) -> None:
         """The loop reset every slot: goals waiting for a rollout that was cut off are dropped
         rather than kept waiting forever."""
         self.pending.clear()
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.generator.load_state_dict(clone_torch_state(state["generator"]))
-        self.discriminator.load_state_dict(clone_torch_state(state["discriminator"]))
-        self.g_opt.load_state_dict(clone_torch_state(state["g_opt"]))
-        self.d_opt.load_state_dict(clone_torch_state(state["d_opt"]))
-        self.success_buffer = np.array(state["success_buffer"], dtype=float).reshape(
-            -1, self.ctx.space.dim
-        )
-        self.queue = [np.array(g, dtype=float) for g in state["queue"]]
-        self.pending = {tuple(k): list(v) for k, v in state["pending"].items()}
-        self.goals = [np.array(g, dtype=float) for g in state["goals"]]
-        self.labels = list(state["labels"])
-        self.n_trainings = int(state["n_trainings"])
-        self._log = list(state["log"])

@@ -15,24 +15,17 @@ Before delta is first reached, J(pi, p) is maximised under the trust region inst
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 from pydantic import Field
 from scipy.optimize import minimize
 from scipy.special import logsumexp
-from threadpoolctl import threadpool_limits
 
-from sprlcli.api import (
-    API_VERSION,
-    Curriculum,
-    CurriculumContext,
-    EpisodeBatch,
-    PluginParams,
-    Snapshot,
-)
+from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
 from sprlcli.contexts import grid_cells
 from sprlcli.estimators import EstimatorParams, build_estimator
+from sprlcli.threads import single_threaded
 
 LOG_FLOOR = -1000.0  # log-mass floor of empty cells (the paper's exp(-1000)), keeps every KL finite
 HISTOGRAM_SAMPLES = 200_000
@@ -264,18 +257,14 @@ def np_sprl_step(
 # --------------------------------------------------------------------------- the curriculum
 
 
-class NPSPRL(Curriculum):
+class NPSPRL(Curriculum[NPSPRLParams]):
     """Non-parametric (grid) self-paced curriculum, eq. (4) with dual-optimal multipliers."""
 
     display_name = "NP-SPRL"
-
-    api_version: ClassVar[int] = API_VERSION
-    Params: ClassVar[type[PluginParams]] = NPSPRLParams
-    family: ClassVar[str] = "particles"
+    state_fields = ("log_p", "delta_reached", "n_updates", "estimator")
 
     def __init__(self, params: NPSPRLParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
-        self.params: NPSPRLParams = params
         self.centers, self.half_widths, self.cell_volume = grid_cells(ctx.space, params.grid)
         # mu as is where it has mass: Atoms targets floor their empty cells at exp(-1000)
         # themselves, while a density (mu1's narrow Gaussians) keeps its true, much smaller,
@@ -324,8 +313,7 @@ class NPSPRL(Curriculum):
         self.estimator.observe(batch)
 
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
-        # Multi-threaded BLAS only adds wake-up latency to problems this small (10x on 2 cores).
-        with threadpool_limits(1):
+        with single_threaded():
             return self._update(batch)
 
     def _update(self, batch: EpisodeBatch) -> dict[str, Any]:
@@ -355,19 +343,3 @@ class NPSPRL(Curriculum):
     def snapshot(self) -> Snapshot:
         probs = self.probs
         return Snapshot(particles=self.centers.copy(), weights=probs, extra={"probs": probs})
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            **super().state_dict(),
-            "log_p": self.log_p.copy(),
-            "delta_reached": self.delta_reached,
-            "n_updates": self.n_updates,
-            "estimator": self.estimator.state_dict(),
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.log_p = np.asarray(state["log_p"], dtype=float).copy()
-        self.delta_reached = bool(state["delta_reached"])
-        self.n_updates = int(state["n_updates"])
-        self.estimator.load_state_dict(state["estimator"])

@@ -9,12 +9,15 @@ particles themselves stay continuous so that small steps accumulate), estimate J
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from collections.abc import Mapping
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
 from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
 from sprlcli.estimators import build_estimator
+
+P = TypeVar("P", bound=PluginParams)
 
 
 def sample_particles(particles: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -22,20 +25,20 @@ def sample_particles(particles: np.ndarray, n: int, rng: np.random.Generator) ->
     return particles[rng.integers(len(particles), size=n)].copy()
 
 
-class ParticleCurriculum(Curriculum):
+class ParticleCurriculum(Curriculum[P]):
     """N particles initialised from the env's 'particles' initial distribution p_0.
 
     Subclasses set ``self.particles`` in :meth:`update`; their ``Params`` must have the fields
     ``n_particles`` and ``estimator``.
     """
 
-    family = "particles"
+    state_fields = ("particles", "estimator", "n_updates")
     # W2 to mu is only logged, and an exact solve costs what a Monge map does (15 ms at 500
     # distinct particles, 5 % of a point-mass PPO iteration): it is computed at every
     # ``w2_every``-th update, the first included (a test sets 1 to see it every time).
     w2_every: ClassVar[int] = 5
 
-    def __init__(self, params: PluginParams, ctx: CurriculumContext) -> None:
+    def __init__(self, params: P, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
         self.estimator = build_estimator(params.estimator, ctx)
         p0 = ctx.initial("particles").sample(params.n_particles, self.rng)
@@ -62,15 +65,6 @@ class ParticleCurriculum(Curriculum):
         # The distribution actually played (on a finite support, the snapped particles).
         return Snapshot(particles=self.played_particles())
 
-    def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        state["particles"] = self.particles.copy()
-        state["estimator"] = self.estimator.state_dict()
-        state["n_updates"] = self.n_updates
-        return state
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.particles = np.asarray(state["particles"], dtype=float).copy()
-        self.estimator.load_state_dict(state["estimator"])
-        self.n_updates = int(state.get("n_updates", 0))  # checkpoints before sprl 0.1.1 lack it
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        # Checkpoints written before n_updates was kept lack it: they resume counting from 0.
+        super().load_state_dict({"n_updates": 0, **state})

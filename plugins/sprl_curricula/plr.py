@@ -15,15 +15,13 @@ import numpy as np
 from pydantic import Field
 
 from sprlcli.api import (
-    API_VERSION,
+    SNAPSHOT_SAMPLES,
     Curriculum,
     CurriculumContext,
     EpisodeBatch,
     PluginParams,
     Snapshot,
 )
-
-from ._baselines import SNAPSHOT_SAMPLES, snapshot_rng
 
 
 def gae(
@@ -75,28 +73,31 @@ def replay_probabilities(
     )
 
 
-class PLR(Curriculum):
+class PLRParams(PluginParams):
+    """PLR's parameters (defaults: Jiang et al.'s)."""
+
+    rho: float = Field(0.3, ge=0.0, le=1.0, description="rho: staleness share of P_replay")
+    beta: float = Field(0.3, gt=0.0, description="beta: temperature of the rank prioritisation")
+    p: float = Field(0.7, ge=0.0, le=1.0, description="p: replay probability")
+    buffer_size: int = Field(100, ge=1, description="levels kept in the replay buffer")
+    min_fill: int | None = Field(
+        None, ge=1, description="levels needed before replay starts (default: buffer_size)"
+    )
+    lam: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda of the score")
+
+
+class PLR(Curriculum[PLRParams]):
     """Prioritized level replay over a bounded buffer of continuous contexts."""
 
     display_name = "PLR"
-
-    api_version = API_VERSION
     needs_transitions = True
     requires = ("value_fn",)  # GAE scores from the agent's critic
+    # The level buffer, then the steps of the episodes in flight (scored when they end).
+    state_fields = ("levels", "scores", "last_sampled", "clock", "n_replayed", "n_new")
+    state_fields += ("_obs_steps", "_rew_steps", "_base", "_now", "_start", "_scored")
 
-    class Params(PluginParams):
-        rho: float = Field(0.3, ge=0.0, le=1.0, description="rho: staleness share of P_replay")
-        beta: float = Field(0.3, gt=0.0, description="beta: temperature of the rank prioritisation")
-        p: float = Field(0.7, ge=0.0, le=1.0, description="p: replay probability")
-        buffer_size: int = Field(100, ge=1, description="levels kept in the replay buffer")
-        min_fill: int | None = Field(
-            None, ge=1, description="levels needed before replay starts (default: buffer_size)"
-        )
-        lam: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda of the score")
-
-    def __init__(self, params: Params, ctx: CurriculumContext) -> None:
+    def __init__(self, params: PLRParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
-        self.params: PLR.Params = params
         d = ctx.space.dim
         self.levels = np.zeros((0, d))
         self.scores = np.zeros(0)
@@ -185,14 +186,14 @@ class PLR(Curriculum):
         # One critic call for every state of every episode that just ended.
         v = np.asarray(self.ctx.value_fn(np.concatenate([states, finals])), dtype=float).reshape(-1)
         v_states, v_finals = v[: len(states)], v[len(states) :]
-        horizon = self.ctx.extras.get("horizon")
+        horizon = self.ctx.horizon
         start = 0
         for context, rew, n, v_last in zip(contexts, rewards, lengths, v_finals, strict=True):
             values = v_states[start : start + n]
             start += n
             # An episode cut by the time limit bootstraps from V(s_T); one that terminated does
             # not. Without a known horizon every end counts as a termination.
-            truncated = horizon is not None and n >= int(horizon)
+            truncated = horizon is not None and n >= horizon
             next_values = np.append(values[1:], v_last if truncated else 0.0)
             terminal = np.zeros(n)
             terminal[-1] = 0.0 if truncated else 1.0
@@ -236,7 +237,7 @@ class PLR(Curriculum):
     # ------------------------------------------------------------------ io
     def snapshot(self) -> Snapshot:
         """Samples of the current mixture (1 - p) uniform + p P_replay, staleness frozen."""
-        rng = snapshot_rng()
+        rng = self.snapshot_rng()
         p = self.params
         out = self.ctx.space.uniform(SNAPSHOT_SAMPLES, rng)
         extra: dict[str, np.ndarray] = {"levels": self.levels.copy(), "scores": self.scores.copy()}
@@ -247,39 +248,8 @@ class PLR(Curriculum):
             extra["replay_probabilities"] = probs
         return Snapshot(particles=out, extra=extra)
 
-    def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        state.update(
-            levels=self.levels.copy(),
-            scores=self.scores.copy(),
-            last_sampled=self.last_sampled.copy(),
-            clock=self.clock,
-            n_replayed=self.n_replayed,
-            n_new=self.n_new,
-            obs_steps=[o.copy() for o in self._obs_steps],
-            rew_steps=[r.copy() for r in self._rew_steps],
-            base=self._base,
-            now=self._now,
-            start=None if self._start is None else self._start.copy(),
-            scored=list(self._scored),
-        )
-        return state
-
     def episodes_abandoned(self) -> None:
         """The loop reset every slot: the steps of episodes in flight belong to no episode."""
         self._obs_steps, self._rew_steps = [], []
         self._base = self._now
         self._start = None
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.levels = np.array(state["levels"], dtype=float).reshape(-1, self.ctx.space.dim)
-        self.scores = np.array(state["scores"], dtype=float)
-        self.last_sampled = np.array(state["last_sampled"], dtype=np.int64)
-        self.clock = int(state["clock"])
-        self.n_replayed, self.n_new = int(state["n_replayed"]), int(state["n_new"])
-        self._obs_steps = [np.array(o, dtype=np.float32) for o in state["obs_steps"]]
-        self._rew_steps = [np.array(r, dtype=float) for r in state["rew_steps"]]
-        self._base, self._now = int(state["base"]), int(state["now"])
-        self._start = None if state["start"] is None else np.array(state["start"], dtype=np.int64)
-        self._scored = list(state["scored"])

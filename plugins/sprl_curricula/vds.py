@@ -9,7 +9,7 @@ sampled from the candidates in proportion to it.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -17,22 +17,10 @@ import torch
 from pydantic import Field
 from torch import nn
 
-from sprlcli.api import (
-    API_VERSION,
-    Curriculum,
-    CurriculumContext,
-    EpisodeBatch,
-    PluginParams,
-    Snapshot,
-)
+from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
+from sprlcli.threads import single_threaded
 
-from ._baselines import (
-    SNAPSHOT_SAMPLES,
-    clone_torch_state,
-    snapshot_rng,
-    torch_seed_from,
-    torch_single_thread,
-)
+from ._baselines import seeded_torch
 
 
 class QEnsemble(nn.Module):
@@ -78,7 +66,7 @@ def train_q_ensemble(
 ) -> list[float]:
     """TD(0) regression of every member: n_ep epochs of n_batch minibatches, each member
     with its own shuffling; x = [s, a], x_next = [s', pi(s')]. Returns the epochs' mean loss."""
-    with torch_single_thread():
+    with single_threaded(blas=False):
         return _train_q_ensemble(
             model, optimizer, x, rewards, x_next, terminal, gamma, n_ep, n_batch, rng
         )
@@ -116,33 +104,36 @@ def disagreement_probabilities(d: np.ndarray) -> np.ndarray:
     return d / d.sum()
 
 
-class VDS(Curriculum):
+class VDSParams(PluginParams):
+    """VDS's parameters (defaults: Zhang et al.'s, as the paper uses them)."""
+
+    lr: float = Field(5e-4, gt=0.0, description="lr: Adam learning rate of the Q ensemble")
+    n_ep: int = Field(3, ge=1, description="n_ep: epochs over the transitions per update")
+    n_batch: int = Field(40, ge=1, description="n_batch: minibatches per epoch")
+    n_members: int = Field(5, ge=2, description="Q-networks in the ensemble")
+    hidden: list[int] = Field([128, 128, 128], description="hidden layer sizes (tanh)")
+    n_candidates: int = Field(1000, ge=1, description="uniform candidate contexts per update")
+    buffer_size: int | None = Field(
+        None, ge=1, description="transitions kept for training (default: one iteration's)"
+    )
+
+
+class VDS(Curriculum[VDSParams]):
     """Value disagreement sampling with a TD(0)-trained Q ensemble."""
 
     display_name = "VDS"
-
-    api_version = API_VERSION
     needs_transitions = True
     requires = ("policy_fn", "initial_obs_fn")  # Q(s0, pi(s0), c) of candidate contexts
+    # The ensemble and its optimiser exist once the first transitions fixed their input size;
+    # load_state_dict builds them before the base class loads into them.
+    state_fields = ("model", "optimizer", "buffer", "_pending", "_steps", "n_updates")
+    state_fields += ("candidates", "probs")  # the distribution sampled since the last update
 
-    class Params(PluginParams):
-        lr: float = Field(5e-4, gt=0.0, description="lr: Adam learning rate of the Q ensemble")
-        n_ep: int = Field(3, ge=1, description="n_ep: epochs over the transitions per update")
-        n_batch: int = Field(40, ge=1, description="n_batch: minibatches per epoch")
-        n_members: int = Field(5, ge=2, description="Q-networks in the ensemble")
-        hidden: list[int] = Field([128, 128, 128], description="hidden layer sizes (tanh)")
-        n_candidates: int = Field(1000, ge=1, description="uniform candidate contexts per update")
-        buffer_size: int | None = Field(
-            None, ge=1, description="transitions kept for training (default: one iteration's)"
-        )
-
-    def __init__(self, params: Params, ctx: CurriculumContext) -> None:
+    def __init__(self, params: VDSParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
-        self.params: VDS.Params = params
-        # A test (or a user) may replace this: contexts (m, d) -> disagreement (m,).
-        self.disagreement_fn: Callable[[np.ndarray], np.ndarray] | None = ctx.extras.get(
-            "vds_disagreement_fn"
-        )
+        # Set it to score candidates by another function of the contexts, (m, d) -> (m,),
+        # instead of the ensemble's disagreement (a test's known score, an ablation).
+        self.disagreement_fn: Callable[[np.ndarray], np.ndarray] | None = None
         self.model: QEnsemble | None = None
         self.optimizer: torch.optim.Optimizer | None = None
         self._pending: list[tuple[np.ndarray, ...]] = []
@@ -154,8 +145,7 @@ class VDS(Curriculum):
 
     # ------------------------------------------------------------------ networks
     def _build(self, in_dim: int) -> None:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(torch_seed_from(self.rng))
+        with seeded_torch(self.rng):
             self.model = QEnsemble(self.params.n_members, in_dim, self.params.hidden)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.params.lr, foreach=True)
 
@@ -165,7 +155,7 @@ class VDS(Curriculum):
             raise RuntimeError("VDS needs CurriculumContext.initial_obs_fn and policy_fn")
         s0 = np.asarray(self.ctx.initial_obs_fn(contexts, self.rng), dtype=np.float32)
         a0 = np.asarray(self.ctx.policy_fn(s0), dtype=np.float32).reshape(len(s0), -1)
-        with torch.no_grad(), torch_single_thread():
+        with torch.no_grad(), single_threaded(blas=False):
             q = self.model(torch.as_tensor(np.concatenate([s0, a0], axis=1)))
         return q.std(dim=0, unbiased=False).numpy().astype(float)
 
@@ -176,10 +166,10 @@ class VDS(Curriculum):
             self._steps = np.zeros(n, dtype=np.int64)
         self._steps += 1
         dones = np.asarray(dones, dtype=bool)
-        horizon = self.ctx.extras.get("horizon")
+        horizon = self.ctx.horizon
         # A time-limit end bootstraps; a termination does not (all ends count as terminations
         # when the loop does not tell the horizon).
-        truncated = (self._steps >= int(horizon)) if horizon is not None else np.zeros(n, bool)
+        truncated = (self._steps >= horizon) if horizon is not None else np.zeros(n, bool)
         terminal = dones & ~truncated
         self._steps[dones] = 0
         self._pending.append(
@@ -261,48 +251,19 @@ class VDS(Curriculum):
 
     # ------------------------------------------------------------------ io
     def snapshot(self) -> Snapshot:
-        if self.candidates is None:
-            return Snapshot(particles=self.ctx.space.uniform(SNAPSHOT_SAMPLES, snapshot_rng()))
+        if self.candidates is None:  # uniform samples until the first update
+            return super().snapshot()
         return Snapshot(particles=self.candidates.copy(), weights=self.probs.copy())
 
     def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        state.update(
-            model=None if self.model is None else clone_torch_state(self.model.state_dict()),
-            optimizer=None
-            if self.optimizer is None
-            else clone_torch_state(self.optimizer.state_dict()),
-            in_dim=None if self.model is None else int(self.model.weights[0].shape[1]),
-            buffer=None if self.buffer is None else {k: v.copy() for k, v in self.buffer.items()},
-            pending=[tuple(a.copy() for a in step) for step in self._pending],
-            steps=None if self._steps is None else self._steps.copy(),
-            candidates=None if self.candidates is None else self.candidates.copy(),
-            probs=None if self.probs is None else self.probs.copy(),
-            n_updates=self.n_updates,
-        )
-        return state
+        in_dim = None if self.model is None else int(self.model.weights[0].shape[1])
+        return {**super().state_dict(), "in_dim": in_dim}
 
     def episodes_abandoned(self) -> None:
         """The loop reset every slot: restart the per-slot step counters."""
         self._steps = None
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        if state.get("model") is not None and self.model is None:
+            self._build(int(state["in_dim"]))  # its init draw from self.rng is overwritten next
         super().load_state_dict(state)
-        self._pending = [tuple(np.array(a) for a in step) for step in state["pending"]]
-        if state["model"] is not None:
-            rng_state = self.rng.bit_generator.state
-            self._build(int(state["in_dim"]))  # its init draw is undone just below
-            self.rng.bit_generator.state = rng_state
-            self.model.load_state_dict(clone_torch_state(state["model"]))
-            self.optimizer.load_state_dict(clone_torch_state(state["optimizer"]))
-        else:
-            self.model = self.optimizer = None
-        self.buffer = (
-            None
-            if state["buffer"] is None
-            else {k: np.array(v) for k, v in state["buffer"].items()}
-        )
-        self._steps = None if state["steps"] is None else np.array(state["steps"], dtype=np.int64)
-        self.candidates = None if state["candidates"] is None else np.array(state["candidates"])
-        self.probs = None if state["probs"] is None else np.array(state["probs"])
-        self.n_updates = int(state["n_updates"])

@@ -21,7 +21,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -29,7 +29,7 @@ from scipy.optimize import minimize
 
 from sprl_curricula.particles import ParticleCurriculum
 from sprlcli import ot
-from sprlcli.api import API_VERSION, CurriculumContext, EpisodeBatch, PluginParams
+from sprlcli.api import CurriculumContext, EpisodeBatch, PluginParams
 from sprlcli.estimators import EstimatorParams
 
 log = logging.getLogger(__name__)
@@ -304,14 +304,11 @@ class WBSPRLParams(PluginParams):
         return self
 
 
-class WBSPRL(ParticleCurriculum):
+class WBSPRL(ParticleCurriculum[WBSPRLParams]):
     """Wasserstein-barycenter SPRL over N particles (entry point ``wb_sprl``)."""
 
     display_name = "WB-SPRL"
-
-    api_version: ClassVar[int] = API_VERSION
-    Params: ClassVar[type[PluginParams]] = WBSPRLParams
-    family: ClassVar[str] = "particles"
+    state_fields = ("delta_reached",)
 
     def __init__(self, params: WBSPRLParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
@@ -326,7 +323,7 @@ class WBSPRL(ParticleCurriculum):
 
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
         t0 = time.perf_counter()
-        p: WBSPRLParams = self.params
+        p = self.params
         c = self.particles
         n = len(c)
         predict = self.estimator.predict
@@ -396,12 +393,3 @@ class WBSPRL(ParticleCurriculum):
         self.n_updates += 1
         info["seconds"] = time.perf_counter() - t0
         return info
-
-    def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        state["delta_reached"] = self.delta_reached
-        return state
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.delta_reached = bool(state["delta_reached"])
