@@ -12,6 +12,8 @@ without rescaling.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 FRAME_PX = 480
@@ -33,6 +35,43 @@ def figure_rgb(fig) -> np.ndarray:
     """The figure as an (H, W, 3) uint8 array (a copy: the canvas buffer is reused)."""
     fig.canvas.draw()
     return np.array(fig.canvas.buffer_rgba())[..., :3]
+
+
+class PaintedFrames:
+    """``render()`` of a planar gymnasium env drawn by one of this module's painters.
+
+    The painter is built at the first frame (so matplotlib loads only when frames are asked
+    for) and told the context of every new episode: the env sets ``_new_episode`` at reset and
+    says how to build its painter, what context it plays and where its body is.
+    """
+
+    render_mode: str | None
+    _painter: Any = None
+    _new_episode: bool = True
+    _t: int
+
+    def make_painter(self) -> Any:
+        """The env's painter (called once, at the first frame)."""
+        raise NotImplementedError
+
+    def painted_context(self) -> np.ndarray:
+        """The context of the episode in progress, drawn once per episode."""
+        raise NotImplementedError
+
+    def painted_position(self) -> tuple[float, float]:
+        """The (x, y) of the moving body now."""
+        raise NotImplementedError
+
+    def render(self) -> np.ndarray | None:
+        """The current frame, (FRAME_PX, FRAME_PX, 3) uint8, when ``render_mode="rgb_array"``."""
+        if self.render_mode is None:
+            return None
+        if self._painter is None:
+            self._painter = self.make_painter()
+        if self._new_episode:
+            self._painter.new_episode(self.painted_context())
+            self._new_episode = False
+        return self._painter.frame(*self.painted_position(), self._t)
 
 
 class PointMassPainter:

@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 from pydantic import Field
 
+from sprl_envs.frames import MazePainter, PaintedFrames
 from sprlcli.api import API_VERSION, BatchEnv, EnvPlugin, EvalProtocol, GymBatchEnv, PluginParams
 from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform
 
@@ -195,7 +196,7 @@ def make_obs(qpos: np.ndarray, qvel: np.ndarray, goal: np.ndarray, space: gym.sp
     return np.clip(obs, space.low, space.high).astype(np.float32)
 
 
-class MazeEnv(gym.Env):
+class MazeEnv(PaintedFrames, gym.Env):
     """The maze as a gymnasium env (without time limit; :func:`make_env` adds it).
 
     The goal comes from ``reset(options={"context": c})``; without one it is drawn from
@@ -218,8 +219,6 @@ class MazeEnv(gym.Env):
                 f"render_mode {render_mode!r}: allowed: {self.metadata['render_modes']}"
             )
         self.render_mode = render_mode
-        self._painter = None
-        self._new_episode = True
         self.model = load_model() if model is None else model
         self.data = mujoco.MjData(self.model)
         self.frame_skip = frame_skip(self.model)
@@ -246,27 +245,23 @@ class MazeEnv(gym.Env):
         self._new_episode = True
         return self._obs(), {}
 
-    def render(self) -> np.ndarray | None:
-        """The current frame, (480, 480, 3) uint8, when ``render_mode="rgb_array"``."""
-        if self.render_mode is None:
-            return None
-        if self._painter is None:
-            from sprl_envs.frames import MazePainter
+    def make_painter(self) -> MazePainter:
+        lo, hi = wall_boxes(self.model)
+        return MazePainter(
+            lo,
+            hi,
+            (START_LOW, START_HIGH),
+            (CONTEXT_LOW, CONTEXT_HIGH),
+            ball_radius(self.model),
+            GOAL_RADIUS,
+        )
 
-            lo, hi = wall_boxes(self.model)
-            self._painter = MazePainter(
-                lo,
-                hi,
-                (START_LOW, START_HIGH),
-                (CONTEXT_LOW, CONTEXT_HIGH),
-                ball_radius(self.model),
-                GOAL_RADIUS,
-            )
-        if self._new_episode:
-            self._painter.new_episode(self.goal)
-            self._new_episode = False
+    def painted_context(self) -> np.ndarray:
+        return self.goal
+
+    def painted_position(self) -> tuple[float, float]:
         x, y = self.data.qpos
-        return self._painter.frame(float(x), float(y), self._t)
+        return float(x), float(y)
 
     def step(self, action: np.ndarray):
         self.data.ctrl[:] = action_to_ctrl(action, self.v_max)
@@ -364,19 +359,32 @@ _CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 # PPO updates every n_step = 10000 env steps with 20 minibatches.
+_N_STEP = 10000
 _PPO_MINIBATCHES = 20
+_ARCH = {"net_arch": [128, 128, 128], "activation_fn": "tanh"}
+_AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "ppo": {
+        "n_epochs": 10,
+        "batch_size": _N_STEP // _PPO_MINIBATCHES,
+        "gae_lambda": 0.995,
+        "ent_coef": 0.0,
+        "policy_kwargs": _ARCH,
+    },
+    "sac": {"policy_kwargs": _ARCH},
+}
 
 
 class MazePlugin(EnvPlugin):
     """The maze env plugin: goal contexts, targets ``uniform`` (mu) and ``feasible``."""
 
     api_version = API_VERSION
+    agent_table = _AGENT_DEFAULTS
     curriculum_table = _CURRICULUM_DEFAULTS
     gamma = 0.995
     horizon = HORIZON
     default_agent = "ppo"
     default_target = "uniform"
-    n_step = 10000
+    n_step = _N_STEP
     n_offset = 5
 
     class Params(PluginParams):
@@ -425,20 +433,6 @@ class MazePlugin(EnvPlugin):
 
     def evaluation(self) -> EvalProtocol:
         return EvalProtocol(episodes=100, primary="success_rate", extra_targets=("feasible",))
-
-    def agent_defaults(self, agent: str) -> dict[str, Any]:
-        arch = {"net_arch": [128, 128, 128], "activation_fn": "tanh"}
-        if agent == "ppo":
-            return {
-                "n_epochs": 10,
-                "batch_size": self.n_step // _PPO_MINIBATCHES,
-                "gae_lambda": 0.995,
-                "ent_coef": 0.0,
-                "policy_kwargs": arch,
-            }
-        if agent == "sac":
-            return {"policy_kwargs": arch}
-        return {}
 
     def initial_observations(self, contexts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """s0 for each context: a start position uniform in [-1, 1]^2, zero velocity."""

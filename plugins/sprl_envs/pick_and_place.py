@@ -410,6 +410,21 @@ _CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+_ARCH = {"net_arch": [128, 128, 128], "activation_fn": "tanh"}
+_AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "sac": {
+        # One gradient step per 5 env steps (the paper): sprl's SAC defaults gradient_steps
+        # to n_envs, since SB3 counts train_freq in vectorised steps.
+        "train_freq": 5,
+        "batch_size": 512,
+        "buffer_size": 100_000,
+        "learning_rate": 3e-4,
+        "policy_kwargs": _ARCH,
+    },
+    "ppo": {"policy_kwargs": _ARCH},
+}
+
+
 class PickAndPlacePlugin(EnvPlugin):
     """Start-state curriculum over one Fetch pick-and-place demonstration, c in [0, 1].
 
@@ -419,6 +434,7 @@ class PickAndPlacePlugin(EnvPlugin):
     """
 
     api_version = API_VERSION
+    agent_table = _AGENT_DEFAULTS
     curriculum_table = _CURRICULUM_DEFAULTS
     Params = PickAndPlaceParams
     gamma = GAMMA
@@ -464,22 +480,6 @@ class PickAndPlacePlugin(EnvPlugin):
             contexts=np.zeros((EVAL_EPISODES, 1)),
             primary="success_rate",
         )
-
-    def agent_defaults(self, agent: str) -> dict[str, Any]:
-        arch = {"net_arch": [128, 128, 128], "activation_fn": "tanh"}
-        if agent == "sac":
-            return {
-                # One gradient step per 5 env steps (the paper): sprl's SAC defaults
-                # gradient_steps to n_envs, since SB3 counts train_freq in vectorised steps.
-                "train_freq": 5,
-                "batch_size": 512,
-                "buffer_size": 100_000,
-                "learning_rate": 3e-4,
-                "policy_kwargs": arch,
-            }
-        if agent == "ppo":
-            return {"policy_kwargs": arch}
-        return {}
 
     def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
         """The demonstration's gripper and cube xyz over c, with ``contexts`` as a histogram."""

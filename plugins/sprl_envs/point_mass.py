@@ -18,6 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sprl_envs.frames import PaintedFrames, PointMassPainter
 from sprlcli.api import API_VERSION, BatchEnv, EnvPlugin, EvalProtocol, PluginParams
 from sprlcli.contexts import Atoms, ContextSpace, Distribution, Gaussian, GaussianMixture, Uniform
 
@@ -89,7 +90,7 @@ def reward_and_success(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.exp(-0.6 * dist), dist < SUCCESS_RADIUS
 
 
-class PointMassEnv(gym.Env):
+class PointMassEnv(PaintedFrames, gym.Env):
     """One point mass; its context arrives through ``reset(options={"context": c})``.
 
     Without a context the env draws one uniformly from the context box (so gymnasium's env
@@ -112,8 +113,6 @@ class PointMassEnv(gym.Env):
         self._state = START.copy()
         self._context = np.array([0.0, 8.0])
         self._t = 0
-        self._painter = None
-        self._new_episode = True
 
     def _obs(self) -> np.ndarray:
         return np.concatenate([self._state, self._context]).astype(np.float32)
@@ -131,18 +130,14 @@ class PointMassEnv(gym.Env):
         self._new_episode = True
         return self._obs(), {}
 
-    def render(self) -> np.ndarray | None:
-        """The current frame, (480, 480, 3) uint8, when ``render_mode="rgb_array"``."""
-        if self.render_mode is None:
-            return None
-        if self._painter is None:
-            from sprl_envs.frames import PointMassPainter
+    def make_painter(self) -> PointMassPainter:
+        return PointMassPainter(GOAL, SUCCESS_RADIUS)
 
-            self._painter = PointMassPainter(GOAL, SUCCESS_RADIUS)
-        if self._new_episode:
-            self._painter.new_episode(self._context)
-            self._new_episode = False
-        return self._painter.frame(float(self._state[0]), float(self._state[2]), self._t)
+    def painted_context(self) -> np.ndarray:
+        return self._context
+
+    def painted_position(self) -> tuple[float, float]:
+        return float(self._state[0]), float(self._state[2])
 
     def step(self, action: np.ndarray):
         noise = self.np_random.standard_normal((N_SUBSTEPS, 1, 2))
@@ -230,6 +225,19 @@ _CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+_ARCH = {"net_arch": [128, 128, 128], "activation_fn": "tanh"}
+_AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "ppo": {
+        "n_epochs": 4,
+        "batch_size": 4096 // 8,
+        "gae_lambda": 0.99,
+        "ent_coef": 0.0,
+        "policy_kwargs": _ARCH,
+    },
+    "sac": {"policy_kwargs": _ARCH},
+}
+
+
 class PointMassPlugin(EnvPlugin):
     """Point-mass gate: contexts (gate position, gate width), targets mu1 and mu2.
 
@@ -238,6 +246,7 @@ class PointMassPlugin(EnvPlugin):
     """
 
     api_version = API_VERSION
+    agent_table = _AGENT_DEFAULTS
     curriculum_table = _CURRICULUM_DEFAULTS
     Params = PointMassParams
     gamma = GAMMA
@@ -275,20 +284,6 @@ class PointMassPlugin(EnvPlugin):
 
     def evaluation(self) -> EvalProtocol:
         return EvalProtocol(episodes=50, primary="discounted_return")
-
-    def agent_defaults(self, agent: str) -> dict[str, Any]:
-        arch = {"net_arch": [128, 128, 128], "activation_fn": "tanh"}
-        if agent == "ppo":
-            return {
-                "n_epochs": 4,
-                "batch_size": 4096 // 8,
-                "gae_lambda": 0.99,
-                "ent_coef": 0.0,
-                "policy_kwargs": arch,
-            }
-        if agent == "sac":
-            return {"policy_kwargs": arch}
-        return {}
 
     def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
         import matplotlib

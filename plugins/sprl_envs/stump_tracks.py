@@ -328,10 +328,26 @@ class StumpTracksParams(PluginParams):
     )
 
 
+# TeachMyAgent's SAC student. Plain data (YAML-able): the agent adapter maps the activation
+# name "relu" to torch.nn.ReLU.
+_AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "sac": {
+        "policy_kwargs": {"net_arch": [400, 300], "activation_fn": "relu"},
+        "learning_rate": 1e-3,
+        "ent_coef": 0.005,
+        "batch_size": 1000,
+        "buffer_size": 2_000_000,
+        "gamma": 0.99,
+        "learning_starts": 10_000,
+    }
+}
+
+
 class StumpTracksPlugin(EnvPlugin):
     """TeachMyAgent stump tracks: context (mean stump height h, spacing), target uniform."""
 
     api_version = API_VERSION
+    agent_table = _AGENT_DEFAULTS
     curriculum_table = _CURRICULUM_DEFAULTS
     Params = StumpTracksParams
     gamma = 0.99
@@ -391,21 +407,6 @@ class StumpTracksPlugin(EnvPlugin):
             primary="mastered",
             mastery_threshold=MASTERY_THRESHOLD,
         )
-
-    def agent_defaults(self, agent: str) -> dict[str, Any]:
-        if agent != "sac":
-            return {}
-        # TeachMyAgent's SAC student. Plain data (YAML-able): the agent adapter maps the
-        # activation name "relu" to torch.nn.ReLU.
-        return {
-            "policy_kwargs": {"net_arch": [400, 300], "activation_fn": "relu"},
-            "learning_rate": 1e-3,
-            "ent_coef": 0.005,
-            "batch_size": 1000,
-            "buffer_size": 2_000_000,
-            "gamma": 0.99,
-            "learning_starts": 10_000,
-        }
 
     def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
