@@ -1,28 +1,27 @@
-"""A minimal third-party curriculum: always the same context (clipped into the box)."""
-
-from __future__ import annotations
+"""A third-party curriculum: always the same context, clipped into the box."""
 
 import numpy as np
 
-from sprlcli.api import API_VERSION, Curriculum, PluginParams, Snapshot
+from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams
 
 
 class FixedParams(PluginParams):
     context: list[float] = [0.0, 4.0]
 
 
-class FixedContext(Curriculum):
-    """Samples one fixed context; shows the whole contract a curriculum must meet."""
+class FixedContext(Curriculum[FixedParams]):
+    api_version = 2
+    state_fields = ("episodes",)  # what a resumed run must get back (the RNG comes free)
 
-    api_version = API_VERSION
-    Params = FixedParams
+    def __init__(self, params: FixedParams, ctx: CurriculumContext) -> None:
+        super().__init__(params, ctx)
+        self.episodes = 0
 
-    def sample(self, n: int) -> np.ndarray:
-        c = self.ctx.space.clip(np.asarray(self.params.context, dtype=float))
-        return np.tile(c, (n, 1))
+    def sample(self, n: int) -> np.ndarray:  # (n, d) contexts inside the box
+        return np.tile(self.ctx.space.clip(np.array(self.params.context)), (n, 1))
 
-    def update(self, batch) -> dict:
-        return {"episodes_seen": len(batch)}
+    def observe(self, batch: EpisodeBatch) -> None:  # every finished episode, exactly once
+        self.episodes += len(batch)
 
-    def snapshot(self) -> Snapshot:
-        return Snapshot(particles=self.sample(1))
+    def update(self, batch: EpisodeBatch) -> dict:  # once an iteration after n_offset; logged
+        return {"episodes_seen": len(batch), "episodes": self.episodes}
