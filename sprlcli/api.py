@@ -479,6 +479,8 @@ class Curriculum(abc.ABC, Generic[P]):
     # CurriculumContext fields it cannot work without (e.g. "value_fn"); the training loop
     # always provides them, sprl.make_curriculum refuses to build without them.
     requires: ClassVar[tuple[str, ...]] = ()
+    # Contexts a snapshot draws where the distribution has no particles of its own.
+    snapshot_samples: ClassVar[int] = SNAPSHOT_SAMPLES
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -539,13 +541,13 @@ class Curriculum(abc.ABC, Generic[P]):
     def snapshot(self) -> Snapshot:
         """The current p_k for logs and plots (``snapshots/iter_XXXXX.npz``).
 
-        The default is :data:`SNAPSHOT_SAMPLES` draws of :meth:`sample` with ``self.rng``
-        swapped for :meth:`snapshot_rng`; override it where ``sample`` changes other state
-        (a counter, a queue) or where the distribution has particles or weights of its own.
+        The default is ``snapshot_samples`` draws of :meth:`sample` with ``self.rng`` swapped
+        for :meth:`snapshot_rng`; override it where ``sample`` changes other state (a counter,
+        a queue) or where the distribution has particles or weights of its own.
         """
         rng, self.rng = self.rng, self.snapshot_rng()
         try:
-            return Snapshot(particles=np.asarray(self.sample(SNAPSHOT_SAMPLES)))
+            return Snapshot(particles=np.asarray(self.sample(self.snapshot_samples)))
         finally:
             self.rng = rng
 

@@ -18,6 +18,8 @@ from collections.abc import Iterator
 def single_threaded(*, blas: bool = True) -> Iterator[None]:
     """torch's intra-op threads, and with ``blas`` numpy's BLAS / OpenMP pools, at one.
 
+    A context manager, or a decorator (``@single_threaded()``) for a whole update.
+
     ``blas=False`` leaves the BLAS pools alone for torch-only work on a hot path (GoalGAN
     samples through its generator), where limiting them would cost more than it saves.
     """

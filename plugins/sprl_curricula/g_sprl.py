@@ -585,11 +585,8 @@ class GSPRL(Curriculum[GSPRLParams]):
     def observe(self, batch: EpisodeBatch) -> None:
         self.estimator.observe(batch)
 
+    @single_threaded()
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
-        with single_threaded():
-            return self._update(batch)
-
-    def _update(self, batch: EpisodeBatch) -> dict[str, Any]:
         p = self.params
         kl_before = self.kl_to_target()
         if len(batch) == 0:

@@ -22,14 +22,7 @@ from pydantic import Field
 from scipy.spatial import cKDTree
 from torch import nn
 
-from sprlcli.api import (
-    SNAPSHOT_SAMPLES,
-    Curriculum,
-    CurriculumContext,
-    EpisodeBatch,
-    PluginParams,
-    Snapshot,
-)
+from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
 from sprlcli.threads import single_threaded
 
 from ._baselines import seeded_torch
@@ -78,6 +71,7 @@ def lsgan_generator_loss(d_fake: torch.Tensor) -> torch.Tensor:
     return ((d_fake - LSGAN_C) ** 2).mean()
 
 
+@single_threaded(blas=False)
 def train_lsgan(
     generator: nn.Module,
     discriminator: nn.Module,
@@ -92,15 +86,6 @@ def train_lsgan(
 ) -> tuple[float, float]:
     """``steps`` alternating discriminator / generator steps on minibatches drawn (with
     numpy randomness, so torch's global RNG is never used) from the labelled goals."""
-    with single_threaded(blas=False):
-        return _train_lsgan(
-            generator, discriminator, g_opt, d_opt, goals, labels, steps, batch_size, noise_dim, rng
-        )
-
-
-def _train_lsgan(
-    generator, discriminator, g_opt, d_opt, goals, labels, steps, batch_size, noise_dim, rng
-) -> tuple[float, float]:
     x_all = torch.as_tensor(goals, dtype=torch.float32)
     y_all = torch.as_tensor(labels, dtype=torch.float32)
     d_loss = g_loss = torch.tensor(0.0)
@@ -291,7 +276,7 @@ class GoalGAN(Curriculum[GoalGANParams]):
     def snapshot(self) -> Snapshot:
         # Fresh goals, not sample(): that would hand out (and so move) the queued ones.
         return Snapshot(
-            particles=self._new_goals(SNAPSHOT_SAMPLES, self.snapshot_rng()),
+            particles=self._new_goals(self.snapshot_samples, self.snapshot_rng()),
             extra={"success_buffer": self.success_buffer.copy()},
         )
 

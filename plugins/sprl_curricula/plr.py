@@ -14,14 +14,7 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from sprlcli.api import (
-    SNAPSHOT_SAMPLES,
-    Curriculum,
-    CurriculumContext,
-    EpisodeBatch,
-    PluginParams,
-    Snapshot,
-)
+from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
 
 
 def gae(
@@ -239,11 +232,11 @@ class PLR(Curriculum[PLRParams]):
         """Samples of the current mixture (1 - p) uniform + p P_replay, staleness frozen."""
         rng = self.snapshot_rng()
         p = self.params
-        out = self.ctx.space.uniform(SNAPSHOT_SAMPLES, rng)
+        out = self.ctx.space.uniform(self.snapshot_samples, rng)
         extra: dict[str, np.ndarray] = {"levels": self.levels.copy(), "scores": self.scores.copy()}
         if self._replay_ready():
             probs = replay_probabilities(self.scores, self.last_sampled, self.clock, p.beta, p.rho)
-            replay = rng.random(SNAPSHOT_SAMPLES) < p.p
+            replay = rng.random(self.snapshot_samples) < p.p
             out[replay] = self.levels[rng.choice(len(probs), size=int(replay.sum()), p=probs)]
             extra["replay_probabilities"] = probs
         return Snapshot(particles=out, extra=extra)

@@ -52,6 +52,7 @@ class QEnsemble(nn.Module):
         return h.squeeze(-1)
 
 
+@single_threaded(blas=False)
 def train_q_ensemble(
     model: QEnsemble,
     optimizer: torch.optim.Optimizer,
@@ -66,15 +67,6 @@ def train_q_ensemble(
 ) -> list[float]:
     """TD(0) regression of every member: n_ep epochs of n_batch minibatches, each member
     with its own shuffling; x = [s, a], x_next = [s', pi(s')]. Returns the epochs' mean loss."""
-    with single_threaded(blas=False):
-        return _train_q_ensemble(
-            model, optimizer, x, rewards, x_next, terminal, gamma, n_ep, n_batch, rng
-        )
-
-
-def _train_q_ensemble(
-    model, optimizer, x, rewards, x_next, terminal, gamma, n_ep, n_batch, rng
-) -> list[float]:
     xt = torch.as_tensor(x, dtype=torch.float32)
     xn = torch.as_tensor(x_next, dtype=torch.float32)
     r = torch.as_tensor(rewards, dtype=torch.float32)
