@@ -15,6 +15,8 @@ Before delta is first reached, J(pi, p) is maximised under the trust region inst
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -89,126 +91,104 @@ def floor_target_log_masses(log_mu: np.ndarray, floor: float = LOG_FLOOR) -> np.
     return normalise_log(np.where(finite, log_mu, lowest))
 
 
-def interpolation(
-    log_mu: np.ndarray,
-    log_q: np.ndarray,
-    j: np.ndarray,
-    alpha: float,
-    eta: float,
-    omega: float,
-    maximise_j: bool,
-) -> tuple[np.ndarray, float, float]:
-    """log p of eq. (4) with the entropy multiplier, its log-normaliser log Z and divisor b.
+@dataclass(frozen=True)
+class DualProblem:
+    """The data of one NP-SPRL update over N cells: log mu, log q (the previous p), J(pi, c)
+    at the cells, the trust region eps, the threshold delta, the entropy bound H_LB (None: not
+    enforced) and the phase (``maximise_j``: J is maximised, mu ignored)."""
 
-    Interpolate phase: p ∝ exp((log mu + alpha log q + eta J) / (1 + alpha + omega)).
-    Maximise-J phase (no mu term, J's weight fixed to one): p ∝ exp((alpha log q + J) /
-    (alpha + omega)).
-    """
-    if maximise_j:
-        b = alpha + omega
-        s = (alpha * log_q + j) / b
-    else:
-        b = 1.0 + alpha + omega
-        s = (log_mu + alpha * log_q + eta * j) / b
-    log_z = float(logsumexp(s))
-    return s - log_z, log_z, b
+    log_mu: np.ndarray
+    log_q: np.ndarray
+    j: np.ndarray
+    epsilon: float
+    delta: float
+    h_lb: float | None
+    maximise_j: bool
 
+    def multipliers(self, y: np.ndarray) -> tuple[float, float, float]:
+        """(alpha, eta, omega) from y = [alpha, eta?, omega?] (eta only when interpolating,
+        omega only under the entropy bound)."""
+        alpha = float(y[0])
+        eta = 0.0 if self.maximise_j else float(y[1])
+        omega = float(y[-1]) if self.h_lb is not None else 0.0
+        return alpha, eta, omega
 
-def dual(
-    y: np.ndarray,
-    log_mu: np.ndarray,
-    log_q: np.ndarray,
-    j: np.ndarray,
-    epsilon: float,
-    delta: float,
-    h_lb: float | None,
-    maximise_j: bool,
-) -> tuple[float, np.ndarray]:
-    """Negative dual -g and its gradient in the multipliers y = [alpha, eta?, omega?].
+    def interpolation(
+        self, alpha: float, eta: float, omega: float
+    ) -> tuple[np.ndarray, float, float]:
+        """log p of eq. (4) with the entropy multiplier, its log-normaliser log Z and divisor b.
 
-    g = -b log Z - alpha eps + eta delta + omega H_LB; dg/dalpha = KL(p || q) - eps,
-    dg/deta = delta - p^T J, dg/domega = H_LB - H(p).
-    """
-    alpha, eta, omega = unpack_multipliers(y, h_lb is not None, maximise_j)
-    log_p, log_z, b = interpolation(log_mu, log_q, j, alpha, eta, omega, maximise_j)
-    p = np.exp(log_p)
-    g = -b * log_z - alpha * epsilon
-    grad = [kl(log_p, log_q) - epsilon]
-    if not maximise_j:
-        g += eta * delta
-        grad.append(delta - float(p @ j))
-    if h_lb is not None:
-        g += omega * h_lb
-        grad.append(h_lb - entropy(log_p))
-    return -g, -np.asarray(grad)
+        Interpolate phase: p ∝ exp((log mu + alpha log q + eta J) / (1 + alpha + omega)).
+        Maximise-J phase (no mu term, J's weight fixed to one): p ∝ exp((alpha log q + J) /
+        (alpha + omega)).
+        """
+        if self.maximise_j:
+            b = alpha + omega
+            s = (alpha * self.log_q + self.j) / b
+        else:
+            b = 1.0 + alpha + omega
+            s = (self.log_mu + alpha * self.log_q + eta * self.j) / b
+        log_z = float(logsumexp(s))
+        return s - log_z, log_z, b
 
+    def dual(self, y: np.ndarray) -> tuple[float, np.ndarray]:
+        """Negative dual -g and its gradient in the multipliers y = [alpha, eta?, omega?].
 
-def unpack_multipliers(
-    y: np.ndarray, has_entropy: bool, maximise_j: bool
-) -> tuple[float, float, float]:
-    alpha = float(y[0])
-    eta = 0.0 if maximise_j else float(y[1])
-    omega = float(y[-1]) if has_entropy else 0.0
-    return alpha, eta, omega
+        g = -b log Z - alpha eps + eta delta + omega H_LB; dg/dalpha = KL(p || q) - eps,
+        dg/deta = delta - p^T J, dg/domega = H_LB - H(p).
+        """
+        alpha, eta, omega = self.multipliers(y)
+        log_p, log_z, b = self.interpolation(alpha, eta, omega)
+        p = np.exp(log_p)
+        g = -b * log_z - alpha * self.epsilon
+        grad = [kl(log_p, self.log_q) - self.epsilon]
+        if not self.maximise_j:
+            g += eta * self.delta
+            grad.append(self.delta - float(p @ self.j))
+        if self.h_lb is not None:
+            g += omega * self.h_lb
+            grad.append(self.h_lb - entropy(log_p))
+        return -g, -np.asarray(grad)
 
+    def solve(self) -> tuple[np.ndarray, dict[str, Any]]:
+        """Maximise the dual over the multipliers >= 0 (L-BFGS-B, analytic gradient).
 
-def solve_dual(
-    log_mu: np.ndarray,
-    log_q: np.ndarray,
-    j: np.ndarray,
-    epsilon: float,
-    delta: float,
-    h_lb: float | None,
-    maximise_j: bool,
-) -> tuple[np.ndarray, dict[str, Any]]:
-    """Maximise the dual over the multipliers >= 0 (L-BFGS-B, analytic gradient).
+        Everything is evaluated through log-sum-exp, so multipliers of any size are safe; the
+        maximise-J phase keeps alpha >= 1e-8 because it divides by alpha + omega.
+        """
+        n = 1 + (0 if self.maximise_j else 1) + (1 if self.h_lb is not None else 0)
+        lo = MIN_ALPHA_MAXIMISE if self.maximise_j else 0.0
+        bounds = [(lo, MULTIPLIER_MAX)] + [(0.0, MULTIPLIER_MAX)] * (n - 1)
+        res = minimize(
+            self.dual,
+            np.ones(n),
+            jac=True,
+            method="L-BFGS-B",
+            bounds=bounds,
+            options={"maxiter": 1000, "ftol": 1e-12, "gtol": 1e-9},
+        )
+        alpha, eta, omega = self.multipliers(res.x)
+        log_p, _, _ = self.interpolation(alpha, eta, omega)
+        info = {
+            "alpha": alpha,
+            "eta": eta,
+            "omega": omega,
+            "dual_success": bool(res.success),
+            "dual_message": str(res.message),
+            "dual_iterations": int(res.nit),
+        }
+        return log_p, info
 
-    Everything is evaluated through log-sum-exp, so multipliers of any size are safe; the
-    maximise-J phase keeps alpha >= 1e-8 because it divides by alpha + omega.
-    """
-    n = 1 + (0 if maximise_j else 1) + (1 if h_lb is not None else 0)
-    lo = MIN_ALPHA_MAXIMISE if maximise_j else 0.0
-    bounds = [(lo, MULTIPLIER_MAX)] + [(0.0, MULTIPLIER_MAX)] * (n - 1)
-    y0 = np.ones(n)
-    res = minimize(
-        dual,
-        y0,
-        args=(log_mu, log_q, j, epsilon, delta, h_lb, maximise_j),
-        jac=True,
-        method="L-BFGS-B",
-        bounds=bounds,
-        options={"maxiter": 1000, "ftol": 1e-12, "gtol": 1e-9},
-    )
-    alpha, eta, omega = unpack_multipliers(res.x, h_lb is not None, maximise_j)
-    log_p, _, _ = interpolation(log_mu, log_q, j, alpha, eta, omega, maximise_j)
-    info = {
-        "alpha": alpha,
-        "eta": eta,
-        "omega": omega,
-        "dual_success": bool(res.success),
-        "dual_message": str(res.message),
-        "dual_iterations": int(res.nit),
-    }
-    return log_p, info
-
-
-def check_solution(
-    log_p: np.ndarray,
-    log_q: np.ndarray,
-    j: np.ndarray,
-    epsilon: float,
-    delta: float,
-    h_lb: float | None,
-    maximise_j: bool,
-    tol: float,
-) -> dict[str, bool]:
-    """Which constraints of (3) hold at log p (relative slack ``tol``)."""
-    checks = {"kl_trust_region": kl(log_p, log_q) <= epsilon * (1 + tol) + 1e-8}
-    if not maximise_j:
-        checks["performance"] = float(np.exp(log_p) @ j) >= delta - tol * max(1.0, abs(delta))
-    if h_lb is not None:
-        checks["entropy_bound"] = entropy(log_p) >= h_lb - tol * max(1.0, abs(h_lb))
-    return checks
+    def check(self, log_p: np.ndarray, tol: float) -> dict[str, bool]:
+        """Which constraints of (3) hold at log p (relative slack ``tol``)."""
+        checks = {"kl_trust_region": kl(log_p, self.log_q) <= self.epsilon * (1 + tol) + 1e-8}
+        if not self.maximise_j:
+            slack = tol * max(1.0, abs(self.delta))
+            checks["performance"] = float(np.exp(log_p) @ self.j) >= self.delta - slack
+        if self.h_lb is not None:
+            slack = tol * max(1.0, abs(self.h_lb))
+            checks["entropy_bound"] = entropy(log_p) >= self.h_lb - slack
+        return checks
 
 
 def np_sprl_step(
@@ -228,14 +208,16 @@ def np_sprl_step(
     maximised under the remaining constraints instead, the closest feasible choice. A solution
     that still violates a constraint beyond ``tol`` is rejected and q kept.
     """
+    problem = DualProblem(log_mu, log_q, j, epsilon, delta, h_lb, maximise_j)
     phase = "maximise_performance" if maximise_j else "interpolate"
-    log_p, info = solve_dual(log_mu, log_q, j, epsilon, delta, h_lb, maximise_j)
-    checks = check_solution(log_p, log_q, j, epsilon, delta, h_lb, maximise_j, tol)
+    log_p, info = problem.solve()
+    checks = problem.check(log_p, tol)
     if not maximise_j and not all(checks.values()):
         failed = [n for n, ok in checks.items() if not ok]
-        log_p, info = solve_dual(log_mu, log_q, j, epsilon, delta, h_lb, True)
+        problem = dataclasses.replace(problem, maximise_j=True)
+        log_p, info = problem.solve()
         phase = f"maximise_performance (interpolation infeasible: {', '.join(failed)})"
-        checks = check_solution(log_p, log_q, j, epsilon, delta, h_lb, True, tol)
+        checks = problem.check(log_p, tol)
     accepted = all(checks.values())
     if accepted:
         reason = "closed form at the dual optimum"
@@ -312,11 +294,8 @@ class NPSPRL(Curriculum[NPSPRLParams]):
     def observe(self, batch: EpisodeBatch) -> None:
         self.estimator.observe(batch)
 
+    @single_threaded()
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
-        with single_threaded():
-            return self._update(batch)
-
-    def _update(self, batch: EpisodeBatch) -> dict[str, Any]:
         p = self.params
         j = self.estimator.predict(self.centers)
         perf_old = float(self.probs @ j)
