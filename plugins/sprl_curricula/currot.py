@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from pydantic import Field
 
-from sprl_curricula.particles import ParticleCurriculum
+from sprl_curricula.particles import OTBackend, OTBlur, OTScaling, ParticleCurriculum
 from sprlcli import ot
 from sprlcli.api import CurriculumContext, EpisodeBatch, PluginParams
 from sprlcli.estimators import EstimatorParams, episode_values
@@ -123,11 +123,9 @@ class CURROTParams(PluginParams):
     n_line_search: int = Field(
         10, ge=1, description="grid steps checking J >= delta along each particle's path"
     )
-    blur: float = Field(0.01, gt=0, description="entropic OT blur of the Monge maps (GeomLoss)")
-    scaling: float = Field(0.9, gt=0, lt=1, description="epsilon-scaling of the Sinkhorn solver")
-    ot_backend: Literal["auto", "exact", "sinkhorn"] = Field(
-        "auto", description="sprlcli.ot backend of the Monge maps and W2 (auto: exact on CPU)"
-    )
+    blur: OTBlur = 0.01
+    scaling: OTScaling = 0.9
+    ot_backend: OTBackend = "auto"
     estimator: EstimatorParams = Field(default_factory=EstimatorParams)
 
 

@@ -10,14 +10,25 @@ particles themselves stay continuous so that small steps accumulate), estimate J
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 import numpy as np
+from pydantic import Field
 
 from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
 from sprlcli.estimators import build_estimator
 
 P = TypeVar("P", bound=PluginParams)
+
+# The optimal-transport settings both particle curricula's Params share (sprlcli.ot).
+OTBlur = Annotated[float, Field(gt=0, description="entropic OT blur of the Monge maps (GeomLoss)")]
+OTScaling = Annotated[
+    float, Field(gt=0, lt=1, description="epsilon-scaling of the Sinkhorn solver")
+]
+OTBackend = Annotated[
+    Literal["auto", "exact", "sinkhorn"],
+    Field(description="sprlcli.ot backend of the Monge maps and W2 (auto: exact on CPU)"),
+]
 
 
 def sample_particles(particles: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -21,13 +21,13 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from pydantic import Field, model_validator
 from scipy.optimize import minimize
 
-from sprl_curricula.particles import ParticleCurriculum
+from sprl_curricula.particles import OTBackend, OTBlur, OTScaling, ParticleCurriculum
 from sprlcli import ot
 from sprlcli.api import CurriculumContext, EpisodeBatch, PluginParams
 from sprlcli.estimators import EstimatorParams
@@ -290,11 +290,9 @@ class WBSPRLParams(PluginParams):
     n_candidates: int = Field(
         1000, ge=2, description="uniform candidates over the context space weighted into p_J"
     )
-    blur: float = Field(0.01, gt=0, description="entropic OT blur of the Monge maps (GeomLoss)")
-    scaling: float = Field(0.9, gt=0, lt=1, description="epsilon-scaling of the Sinkhorn solver")
-    ot_backend: Literal["auto", "exact", "sinkhorn"] = Field(
-        "auto", description="sprlcli.ot backend of the Monge maps and W2 (auto: exact on CPU)"
-    )
+    blur: OTBlur = 0.01
+    scaling: OTScaling = 0.9
+    ot_backend: OTBackend = "auto"
     estimator: EstimatorParams = Field(default_factory=EstimatorParams)
 
     @model_validator(mode="after")
