@@ -34,7 +34,6 @@ from sprlcli.particles_io import (
 )
 
 PLOT_FORMATS = (".png", ".pdf", ".svg")
-WEIGHT_SUM_TOL = 1e-6
 # More barycenter particles than this would not fit the OT solvers' memory anyway.
 MAX_PARTICLES = 10**7
 
@@ -64,21 +63,12 @@ def split_inputs_and_weights(
 
 
 def check_weights(weights: list[float] | None, k: int) -> np.ndarray:
-    """The barycenter weights w_k: K non-negative numbers summing to one (default 1/K)."""
-    if weights is None:
-        return np.full(k, 1.0 / k)
-    w = np.asarray(weights, dtype=np.float64)
-    if len(w) != k:
-        raise ConfigError(
-            f"--weights: {len(w)} weights given for {k} input files; give one weight per input."
-        )
-    if not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ConfigError(f"--weights: weights must be finite and >= 0, got {w.tolist()}.")
-    if abs(w.sum() - 1.0) > WEIGHT_SUM_TOL:
-        raise ConfigError(
-            f"--weights: weights must sum to 1, got {w.tolist()} (sum {w.sum():.9g})."
-        )
-    return w / w.sum()
+    """The barycenter weights w_k of the k input files (default 1/k), as ``ot`` checks them."""
+    try:
+        return sot.barycenter_weights(weights, k)
+    except ValueError as exc:
+        hint = " (one weight per input file, in order)" if weights and len(weights) != k else ""
+        raise ConfigError(f"--weights: {exc}{hint}.") from None
 
 
 def _moments(x: np.ndarray, masses: np.ndarray | None) -> tuple[list[float], list[float]]:

@@ -483,14 +483,25 @@ def mccann_interpolation(
     return moved
 
 
-def _check_barycenter_weights(weights: Sequence[float], k: int) -> np.ndarray:
-    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+# How far barycenter weights may sum from one (typed decimals: 0.3 + 0.7); they are then
+# normalised exactly.
+WEIGHT_SUM_TOL = 1e-6
+
+
+def barycenter_weights(weights: Sequence[float] | None, k: int) -> np.ndarray:
+    """The weights w_1..w_k of a barycenter of k >= 2 sets: finite, >= 0 and summing to one
+    (None: 1/k each); returned normalised. ``ValueError`` says what is wrong."""
     if k < 2:
         raise ValueError(f"a barycenter needs at least 2 particle sets, got {k}")
+    if weights is None:
+        return np.full(k, 1.0 / k)
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
     if len(w) != k:
         raise ValueError(f"{len(w)} weights for {k} particle sets")
-    if np.any(w < 0) or not np.all(np.isfinite(w)) or abs(w.sum() - 1.0) > 1e-6:
-        raise ValueError(f"barycenter weights must be >= 0 and sum to 1, got {w.tolist()}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"barycenter weights must be finite and >= 0, got {w.tolist()}")
+    if abs(w.sum() - 1.0) > WEIGHT_SUM_TOL:
+        raise ValueError(f"barycenter weights must sum to 1, got {w.tolist()} (sum {w.sum():.9g})")
     return w / w.sum()
 
 
@@ -521,7 +532,7 @@ def barycenter(
     duplicates otherwise) and every step uses all K maps.
     """
     start = time.perf_counter()
-    w = _check_barycenter_weights(weights, len(sets))
+    w = barycenter_weights(weights, len(sets))
     xs = [_as_particles(s, f"set {k}") for k, s in enumerate(sets)]
     dims = {s.shape[1] for s in xs}
     if len(dims) != 1:
