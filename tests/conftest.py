@@ -24,6 +24,15 @@ def sprl():
     return run_sprl
 
 
+@pytest.fixture
+def w2_every_update(monkeypatch):
+    """WB-SPRL and CURROT log W2 to mu at every update (runs: every w2_every-th), for the
+    tests that follow it."""
+    from sprl_curricula.particles import ParticleCurriculum
+
+    monkeypatch.setattr(ParticleCurriculum, "w2_every", 1)
+
+
 PLUGIN_PKG = Path(__file__).parent / "plugin_pkg"
 
 

@@ -25,6 +25,19 @@ def test_defaults_come_from_the_env_and_flags_override_them():
     assert cfg.train.n_envs == 4
 
 
+def test_the_core_takes_the_agent_and_its_n_envs_from_the_plugins(monkeypatch):
+    """No agent named in the core: the env names its default, the agent its n_envs."""
+    from sprl_agents.sb3 import PPOAgent
+    from sprl_envs.point_mass import PointMassPlugin
+
+    monkeypatch.setattr(PPOAgent, "default_n_envs", classmethod(lambda cls, n_step, h: 2))
+    assert resolve().train.n_envs == 2
+    monkeypatch.setattr(PointMassPlugin, "default_agent", None)
+    with pytest.raises(ConfigError, match="names no default agent"):
+        resolve()
+    assert resolve(flags={"agent.name": "sac"}).agent.name == "sac"
+
+
 def test_file_then_flags_then_set(tmp_path: Path):
     f = tmp_path / "c.yaml"
     f.write_text("train: {seed: 3, iterations: 7}\ncurriculum: {name: random}\n")

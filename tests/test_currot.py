@@ -14,21 +14,22 @@ from sprl_curricula.currot import (
     feasible_extent,
     update_success_buffer,
 )
-from synthetic import DELTA, EPS, MU1, MU2, SPACE, episodes, j_const, make_ctx, run
+from synthetic import (
+    DELTA,
+    EPS,
+    MU1,
+    MU2,
+    SPACE,
+    episodes,
+    j_const,
+    make_ctx,
+    run,
+    support_ctx,
+    wide_gates,
+)
 
-from sprlcli.api import CurriculumContext
-from sprlcli.contexts import Atoms, ContextSpace, Empirical
-
-
-def j_wide_gates(c: np.ndarray) -> np.ndarray:
-    """Solved (J -> 10) for gates wider than 3, failed (J -> 0) below: a learnable region."""
-    return 10.0 / (1.0 + np.exp(-(c[:, 1] - 3.0) / 0.4))
-
-
-@pytest.fixture(autouse=True)
-def _w2_every_update(monkeypatch):
-    # The tests follow W2 to mu over every update; runs log it every CURROT.w2_every-th.
-    monkeypatch.setattr(CURROT, "w2_every", 1)
+j_wide_gates = wide_gates(3.0)
+pytestmark = pytest.mark.usefixtures("w2_every_update")
 
 
 def small(**kw) -> CURROTParams:
@@ -152,15 +153,7 @@ def test_update_log_is_json_serialisable():
 def test_small_steps_accumulate_on_a_finite_support():
     """Pick-and-place: per-update steps shorter than half the support spacing must not be
     undone by snapping; particles stay continuous and only the sampled contexts are snapped."""
-    support = np.linspace(0.0, 1.0, 21)[:, None]  # spacing 0.05
-    space = ContextSpace(low=[0.0], high=[1.0], names=("t",), support=support)
-    ctx = CurriculumContext(
-        space=space,
-        target=Atoms(np.array([[0.0]])),
-        initial=lambda family: Empirical(support[-4:]),
-        rng=np.random.default_rng(0),
-        gamma=0.95,
-    )
+    support, ctx = support_ctx()  # spacing 0.05
     cur = CURROT(CURROTParams(n_particles=50, epsilon=1e-4), ctx)
     start = cur.sample(200).mean()
     infos = run(cur, j_const, 10, n_episodes=20)

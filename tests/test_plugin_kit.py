@@ -244,6 +244,7 @@ def test_env_and_agent_checks_name_what_is_broken():
 
 
 class _TypoTable(PointMassPlugin):
+    agent_table = {"ppoo": {"n_epochs": 4}, "sac": {"batch_size": 64}}  # a misspelled agent
     curriculum_table = {
         "wb_sprll": {"delta": 4.0},  # misspelled curriculum
         "currot": {"dleta": 4.0, "epsilon": 0.25},  # misspelled parameter
@@ -273,11 +274,13 @@ def typo_env(monkeypatch):
 
 def test_plugins_check_reports_curriculum_table_typos(typo_env, capfd):
     problems = registry.env_table_problems(_TypoTable, "typo_env")
-    assert len(problems) == 2, problems
-    assert "env 'typo_env' curriculum_table['wb_sprll']" in problems[0]
-    assert "Did you mean 'wb_sprl'?" in problems[0]
-    assert "curriculum_table['currot']" in problems[1] and "dleta" in problems[1]
-    assert "did you mean 'delta'?" in problems[1]
+    assert len(problems) == 3, problems
+    assert "env 'typo_env' agent_table['ppoo']" in problems[0]
+    assert "Did you mean 'ppo'?" in problems[0]
+    assert "env 'typo_env' curriculum_table['wb_sprll']" in problems[1]
+    assert "Did you mean 'wb_sprl'?" in problems[1]
+    assert "curriculum_table['currot']" in problems[2] and "dleta" in problems[2]
+    assert "did you mean 'delta'?" in problems[2]
 
     with pytest.raises(SystemExit) as exit_:
         cli.main(["plugins", "check", "typo_env", "--json"])

@@ -151,6 +151,24 @@ def test_a_v1_plugin_loads_with_a_notice_naming_it_and_its_distribution(monkeypa
         assert registry.check("curricula")[0].ok  # it still passes `sprl plugins check`
 
 
+def test_a_curriculum_names_its_params_once_as_the_type_argument():
+    class P(PluginParams):
+        x: int = 1
+
+    class C(Curriculum[P]):
+        def sample(self, n):
+            raise NotImplementedError
+
+    class D(C):  # inherits them
+        pass
+
+    assert C.Params is P and D.Params is P
+    with pytest.raises(TypeError, match=r"Params is PluginParams, but the class derives from"):
+
+        class Wrong(Curriculum[P]):
+            Params = PluginParams
+
+
 def test_check_reports_broken_and_good(monkeypatch, fake_module):
     _fake_entry_points(
         monkeypatch,

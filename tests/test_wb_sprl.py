@@ -17,22 +17,26 @@ from sprl_curricula.wb_sprl import (
     pj_weights,
     solve_beta,
 )
-from synthetic import DELTA, EPS, MODES, MU1, MU2, SPACE, j_const, make_ctx, run
+from synthetic import (
+    DELTA,
+    EPS,
+    MODES,
+    MU1,
+    MU2,
+    SPACE,
+    j_const,
+    make_ctx,
+    run,
+    support_ctx,
+    wide_gates,
+)
 
 from sprlcli import ot
 from sprlcli.api import CurriculumContext
-from sprlcli.contexts import Atoms, ContextSpace, Empirical, Uniform
+from sprlcli.contexts import ContextSpace, Uniform
 
-
-def j_wide_gates(c: np.ndarray) -> np.ndarray:
-    """Easy for wide gates, hard for narrow ones, whatever the position."""
-    return 10.0 / (1.0 + np.exp(-(c[:, 1] - 2.5) / 0.4))
-
-
-@pytest.fixture(autouse=True)
-def _w2_every_update(monkeypatch):
-    # The tests follow W2 to mu over every update; runs log it every WBSPRL.w2_every-th.
-    monkeypatch.setattr(WBSPRL, "w2_every", 1)
+j_wide_gates = wide_gates(2.5)
+pytestmark = pytest.mark.usefixtures("w2_every_update")
 
 
 def small(**kw) -> WBSPRLParams:
@@ -266,15 +270,7 @@ def test_recover_moves_the_particles_and_logs_them_as_taken():
 def test_small_steps_accumulate_on_a_finite_support():
     """Pick-and-place: a step shorter than half the support spacing must not be undone by
     snapping; particles stay continuous and only the sampled contexts are snapped."""
-    support = np.linspace(0.0, 1.0, 21)[:, None]  # spacing 0.05
-    space = ContextSpace(low=[0.0], high=[1.0], names=("t",), support=support)
-    ctx = CurriculumContext(
-        space=space,
-        target=Atoms(np.array([[0.0]])),
-        initial=lambda family: Empirical(support[-4:]),
-        rng=np.random.default_rng(0),
-        gamma=0.95,
-    )
+    support, ctx = support_ctx()  # spacing 0.05
     cur = WBSPRL(WBSPRLParams(n_particles=50, n_candidates=100, epsilon=1e-4), ctx)
     start = cur.sample(200).mean()
     infos = run(cur, j_const, 10, n_episodes=20)
