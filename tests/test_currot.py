@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import synthetic
 from scipy.optimize import minimize
 from sprl_curricula.currot import (
     CURROT,
@@ -14,21 +15,9 @@ from sprl_curricula.currot import (
     feasible_extent,
     update_success_buffer,
 )
-from synthetic import (
-    DELTA,
-    EPS,
-    MU1,
-    MU2,
-    SPACE,
-    episodes,
-    j_const,
-    make_ctx,
-    run,
-    support_ctx,
-    wide_gates,
-)
+from synthetic import DELTA, EPS, MU1, MU2, SPACE, episodes, j_const, make_ctx, run
 
-j_wide_gates = wide_gates(3.0)
+j_wide_gates = synthetic.wide_gates(3.0)
 pytestmark = pytest.mark.usefixtures("w2_every_update")
 
 
@@ -153,7 +142,7 @@ def test_update_log_is_json_serialisable():
 def test_small_steps_accumulate_on_a_finite_support():
     """Pick-and-place: per-update steps shorter than half the support spacing must not be
     undone by snapping; particles stay continuous and only the sampled contexts are snapped."""
-    support, ctx = support_ctx()  # spacing 0.05
+    support, ctx = synthetic.support_ctx()  # spacing 0.05
     cur = CURROT(CURROTParams(n_particles=50, epsilon=1e-4), ctx)
     start = cur.sample(200).mean()
     infos = run(cur, j_const, 10, n_episodes=20)

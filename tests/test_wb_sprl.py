@@ -6,6 +6,7 @@ import copy
 
 import numpy as np
 import pytest
+import synthetic
 from scipy.optimize import minimize
 from sprl_curricula.wb_sprl import (
     WBSPRL,
@@ -17,25 +18,13 @@ from sprl_curricula.wb_sprl import (
     pj_weights,
     solve_beta,
 )
-from synthetic import (
-    DELTA,
-    EPS,
-    MODES,
-    MU1,
-    MU2,
-    SPACE,
-    j_const,
-    make_ctx,
-    run,
-    support_ctx,
-    wide_gates,
-)
+from synthetic import DELTA, EPS, MODES, MU1, MU2, SPACE, j_const, make_ctx, run
 
 from sprlcli import ot
 from sprlcli.api import CurriculumContext
 from sprlcli.contexts import ContextSpace, Uniform
 
-j_wide_gates = wide_gates(2.5)
+j_wide_gates = synthetic.wide_gates(2.5)
 pytestmark = pytest.mark.usefixtures("w2_every_update")
 
 
@@ -270,7 +259,7 @@ def test_recover_moves_the_particles_and_logs_them_as_taken():
 def test_small_steps_accumulate_on_a_finite_support():
     """Pick-and-place: a step shorter than half the support spacing must not be undone by
     snapping; particles stay continuous and only the sampled contexts are snapped."""
-    support, ctx = support_ctx()  # spacing 0.05
+    support, ctx = synthetic.support_ctx()  # spacing 0.05
     cur = WBSPRL(WBSPRLParams(n_particles=50, n_candidates=100, epsilon=1e-4), ctx)
     start = cur.sample(200).mean()
     infos = run(cur, j_const, 10, n_episodes=20)
