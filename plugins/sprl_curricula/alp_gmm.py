@@ -116,9 +116,10 @@ class ALPGMM(Curriculum[ALPGMMParams]):
     """Absolute-learning-progress Gaussian mixture teacher."""
 
     display_name = "ALP-GMM"
-    # The episodes seen, then the fitted mixture (None until the first fit).
-    state_fields = ("hist_contexts", "hist_values", "fit_data", "n_episodes", "_fits")
-    state_fields += ("gmm_weights", "gmm_means", "gmm_covariances")
+    state_fields = (
+        *("hist_contexts", "hist_values", "fit_data", "n_episodes", "_fits"),  # episodes seen
+        *("gmm_weights", "gmm_means", "gmm_covariances"),  # the mixture, None until fitted
+    )
 
     def __init__(self, params: ALPGMMParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)

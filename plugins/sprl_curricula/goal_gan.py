@@ -143,9 +143,11 @@ class GoalGAN(Curriculum[GoalGANParams]):
     """Least-squares GoalGAN with GOID labels and a success-buffer replay."""
 
     display_name = "GoalGAN"
-    # The GAN, then the goals: mastered, queued, awaiting their rollouts, labelled.
-    state_fields = ("generator", "discriminator", "g_opt", "d_opt", "n_trainings", "_log")
-    state_fields += ("success_buffer", "queue", "pending", "goals", "labels")
+    state_fields = (
+        *("generator", "discriminator", "g_opt", "d_opt", "n_trainings", "_log"),  # the GAN
+        # the goals: mastered, queued, awaiting their rollouts, labelled
+        *("success_buffer", "queue", "pending", "goals", "labels"),
+    )
 
     def __init__(self, params: GoalGANParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)

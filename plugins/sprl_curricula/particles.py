@@ -43,7 +43,7 @@ class ParticleCurriculum(Curriculum[P]):
     ``n_particles`` and ``estimator``.
     """
 
-    state_fields = ("particles", "estimator", "n_updates")
+    state_fields: ClassVar[tuple[str, ...]] = ("particles", "estimator", "n_updates")
     # W2 to mu is only logged, and an exact solve costs what a Monge map does (15 ms at 500
     # distinct particles, 5 % of a point-mass PPO iteration): it is computed at every
     # ``w2_every``-th update, the first included (a test sets 1 to see it every time).

@@ -85,9 +85,11 @@ class PLR(Curriculum[PLRParams]):
     display_name = "PLR"
     needs_transitions = True
     requires = ("value_fn",)  # GAE scores from the agent's critic
-    # The level buffer, then the steps of the episodes in flight (scored when they end).
-    state_fields = ("levels", "scores", "last_sampled", "clock", "n_replayed", "n_new")
-    state_fields += ("_obs_steps", "_rew_steps", "_base", "_now", "_start", "_scored")
+    state_fields = (
+        *("levels", "scores", "last_sampled", "clock", "n_replayed", "n_new"),  # the buffer
+        # the steps of the episodes in flight, scored when they end
+        *("_obs_steps", "_rew_steps", "_base", "_now", "_start", "_scored"),
+    )
 
     def __init__(self, params: PLRParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)

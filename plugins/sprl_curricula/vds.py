@@ -118,8 +118,10 @@ class VDS(Curriculum[VDSParams]):
     requires = ("policy_fn", "initial_obs_fn")  # Q(s0, pi(s0), c) of candidate contexts
     # The ensemble and its optimiser exist once the first transitions fixed their input size;
     # load_state_dict builds them before the base class loads into them.
-    state_fields = ("model", "optimizer", "buffer", "_pending", "_steps", "n_updates")
-    state_fields += ("candidates", "probs")  # the distribution sampled since the last update
+    state_fields = (
+        *("model", "optimizer", "buffer", "_pending", "_steps", "n_updates"),
+        *("candidates", "probs"),  # the distribution sampled since the last update
+    )
 
     def __init__(self, params: VDSParams, ctx: CurriculumContext) -> None:
         super().__init__(params, ctx)
