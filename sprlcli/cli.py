@@ -6,7 +6,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, cast
+from typing import TYPE_CHECKING, Annotated, Any
 
 import click
 import numpy as np
@@ -32,7 +32,7 @@ from sprlcli.output import emit, json_guard
 from sprlcli.reproduce_cmd import report, reproduce
 
 if TYPE_CHECKING:
-    from sprlcli.api import EnvPlugin
+    pass
 
 EXIT_CODES_HELP = """Exit codes: 0 ok; 1 runtime failure; 2 usage; 3 config or input error;
 4 plugin error; 5 runs completed but a paper claim failed; 130 interrupted (the last
@@ -579,7 +579,7 @@ def render(
         raise ConfigError(f"--out {out_path}: sprl render writes PNG files (use a .png name).")
     if not out_path.parent.is_dir():
         raise ConfigError(f"--out {out_path}: the folder {out_path.parent} does not exist.")
-    env_cls = cast("type[EnvPlugin]", registry.load("envs", env))
+    env_cls = registry.load("envs", env)
     raw: dict[str, Any] = {}
     for item in set_ or []:
         path, value = cfgmod.parse_set(item)

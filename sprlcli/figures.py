@@ -19,7 +19,7 @@ import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,7 +29,6 @@ from sprlcli.runs import RunDir
 if TYPE_CHECKING:
     from matplotlib.typing import RcKeyType
 
-    from sprlcli.api import EnvPlugin
     from sprlcli.experiment import Experiment, RunRecord
 
 # Colour-blind-safe (Okabe-Ito and Tol) colours, one per bundled curriculum. The self-paced
@@ -243,8 +242,7 @@ def _env_for(exp: Experiment, target: str | None) -> Any:
     from sprlcli.config import deep_merge
 
     try:
-        # registry.load checks the contract, typed `-> type` (the cast goes once it is per kind)
-        cls = cast("type[EnvPlugin]", registry.load("envs", exp.spec.env.name))
+        cls = registry.load("envs", exp.spec.env.name)
         params = dict(exp.spec.env.params)
         if target is not None:
             params = deep_merge(params, exp.spec.target(target).env_params)

@@ -20,7 +20,7 @@ from pydantic_core import PydanticUndefined
 from sprlcli import registry
 
 if TYPE_CHECKING:
-    from sprlcli.api import Agent, Curriculum, EnvPlugin
+    from sprlcli.api import EnvPlugin
 
 MAX_LISTED = 6  # array values longer than this are shown by shape only
 
@@ -36,7 +36,7 @@ def describe(name: str) -> list[dict[str, Any]]:
 def describe_one(kind: str, name: str) -> dict[str, Any]:
     info = registry.find(kind, name)
     # registry.load checked the contract of the kind: every kind declares Params.
-    cls = cast("type[EnvPlugin | Agent | Curriculum]", registry.load(kind, name))
+    cls = registry.load(kind, name)
     out: dict[str, Any] = {
         "kind": registry.KIND_SINGULAR[kind],
         "name": name,

@@ -13,13 +13,13 @@ import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
 from sprlcli import config as cfgmod
 from sprlcli import registry
-from sprlcli.api import Curriculum, CurriculumContext, EnvPlugin
+from sprlcli.api import CurriculumContext, EnvPlugin
 from sprlcli.config import RunConfig, TrainSection
 from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform
 from sprlcli.errors import ConfigError, PluginError, did_you_mean
@@ -162,7 +162,7 @@ def train(
 
 def env_plugin(name: str, **params: Any) -> EnvPlugin:
     """The env plugin ``name`` with its parameters validated (``variant="mostly_trivial"``)."""
-    cls = cast("type[EnvPlugin]", registry.load("envs", name))
+    cls = registry.load("envs", name)
     where = f"sprl.make_env('{name}')"
     valid = cfgmod.validate_params("envs", name, cls, params, where)
     return cls.from_params(valid)
@@ -310,7 +310,7 @@ def make_curriculum(
             f"sprl.make_curriculum('{name}') needs env=NAME or space=(low, high) to know the "
             "contexts."
         )
-    cls = cast("type[Curriculum]", registry.load("curricula", name))
+    cls = registry.load("curricula", name)
     ctx = curriculum_context(
         env=plugin,
         space=space,

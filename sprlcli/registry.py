@@ -16,15 +16,27 @@ import inspect
 import warnings
 from dataclasses import dataclass
 from functools import cache
+from typing import Literal, TypeAlias, overload
 
 from pydantic import BaseModel
 
-from sprlcli.api import API_VERSION, DEPRECATED_API_VERSIONS, PLUGIN_KINDS
+from sprlcli.api import (
+    API_VERSION,
+    DEPRECATED_API_VERSIONS,
+    PLUGIN_KINDS,
+    Agent,
+    Curriculum,
+    EnvPlugin,
+    PluginParams,
+)
 from sprlcli.errors import PluginError, did_you_mean
 
 GROUPS = {kind: f"sprl.{kind}" for kind in PLUGIN_KINDS}
 _NOTICES_SHOWN: dict = {}  # warnings' own bookkeeping of the deprecation notices shown
 KIND_SINGULAR = {"envs": "env", "agents": "agent", "curricula": "curriculum"}
+
+# What load() returns for a kind known only at run time: a class of one of the three ABCs.
+PluginClass: TypeAlias = type[EnvPlugin] | type[Agent] | type[Curriculum[PluginParams]]
 
 
 class PluginDeprecationWarning(FutureWarning):
@@ -133,7 +145,15 @@ def check_contract(kind: str, obj: object) -> None:
         raise TypeError(f"it does not implement {', '.join(missing)}")
 
 
-def load(kind: str, name: str) -> type:
+@overload
+def load(kind: Literal["envs"], name: str) -> type[EnvPlugin]: ...
+@overload
+def load(kind: Literal["agents"], name: str) -> type[Agent]: ...
+@overload
+def load(kind: Literal["curricula"], name: str) -> type[Curriculum[PluginParams]]: ...
+@overload
+def load(kind: str, name: str) -> PluginClass: ...
+def load(kind: str, name: str) -> PluginClass:
     """Import and validate the plugin ``name``; every failure is a PluginError (exit 4)."""
     info = find(kind, name)
     ep = md.EntryPoint(name=info.name, value=info.value, group=info.group)

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar, cast
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -30,7 +30,6 @@ from sprlcli import registry
 from sprlcli.api import (
     Agent,
     AgentContext,
-    Curriculum,
     CurriculumContext,
     EnvPlugin,
 )
@@ -81,10 +80,8 @@ def _resolved(value: T | None, name: str) -> T:
     return value
 
 
-# registry.load checks the plugin contract but is typed `-> type`: the casts below name the
-# kind it checked (warn_redundant_casts flags them once registry.load is typed per kind).
 def build_env(cfg: RunConfig) -> EnvPlugin:
-    env_cls = cast("type[EnvPlugin]", registry.load("envs", cfg.env.name))
+    env_cls = registry.load("envs", cfg.env.name)
     return env_cls.from_params(cfg.env.params)
 
 
@@ -113,8 +110,8 @@ class Session:
         env = build_env(cfg)
         target = env.targets()[_resolved(cfg.env.target, "env.target")]
         agent_name = _resolved(cfg.agent.name, "agent.name")
-        agent_cls = cast("type[Agent]", registry.load("agents", agent_name))
-        cur_cls = cast("type[Curriculum]", registry.load("curricula", cfg.curriculum.name))
+        agent_cls = registry.load("agents", agent_name)
+        cur_cls = registry.load("curricula", cfg.curriculum.name)
         holder: dict[str, Any] = {}
         ctx = CurriculumContext(
             space=env.context_space,
