@@ -30,7 +30,7 @@ import copy
 import typing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar, cast
 
 import gymnasium as gym
 import numpy as np
@@ -98,13 +98,14 @@ class EpisodeBatch:
                 lengths=np.zeros(0, dtype=int),
             )
         obs = [r.initial_obs for r in records]
+        present = [o for o in obs if o is not None]
         return cls(
             contexts=np.stack([np.asarray(r.context, dtype=float) for r in records]),
             discounted_returns=np.array([r.discounted_return for r in records], dtype=float),
             returns=np.array([r.ret for r in records], dtype=float),
             successes=np.array([r.success for r in records], dtype=bool),
             lengths=np.array([r.length for r in records], dtype=int),
-            initial_obs=None if any(o is None for o in obs) else np.stack(obs),
+            initial_obs=None if len(present) < len(obs) else np.stack(present),
         )
 
     def __len__(self) -> int:
@@ -165,8 +166,9 @@ class GymBatchEnv(BatchEnv):
     def __init__(self, envs: Sequence[gym.Env], seed: int) -> None:
         self.envs = list(envs)
         self.num_envs = len(self.envs)
-        self.observation_space = self.envs[0].observation_space
-        self.action_space = self.envs[0].action_space
+        # The contract (class docstring) asks for Box spaces; gymnasium types them as Space.
+        self.observation_space = cast(gym.spaces.Box, self.envs[0].observation_space)
+        self.action_space = cast(gym.spaces.Box, self.envs[0].action_space)
         self._seeds = np.random.SeedSequence(seed).generate_state(self.num_envs)
         self._seeded = [False] * self.num_envs
 
@@ -580,9 +582,9 @@ class Curriculum(abc.ABC, Generic[P]):
         self.rng.bit_generator.state = state["rng"]
         for name in names:
             value = state[_state_key(name)]
-            current = getattr(self, name, None)
-            if value is not None and callable(getattr(current, "load_state_dict", None)):
-                current.load_state_dict(copy.deepcopy(value))
+            load = getattr(getattr(self, name, None), "load_state_dict", None)
+            if value is not None and callable(load):
+                load(copy.deepcopy(value))
             else:
                 setattr(self, name, copy.deepcopy(value))
 

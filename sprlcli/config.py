@@ -57,7 +57,9 @@ class _Strict(BaseModel):
 
 class EnvSection(_Strict):
     name: str = "point_mass"
-    target: str | None = Field(None, description="named target mu of the env; None: its default")
+    target: str | None = Field(
+        default=None, description="named target mu of the env; None: its default"
+    )
     params: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -98,23 +100,27 @@ class TrainSection(_Strict):
     """A run's ``train`` section: its seed, budget and machinery (a reproduction spec's
     ``train`` and profiles derive their fields from it, :func:`train_fields`)."""
 
-    seed: Int = Field(0, ge=0, description="root of the seed tree (numpy needs it >= 0)")
-    iterations: Int = Field(200, ge=1)
+    seed: Int = Field(default=0, ge=0, description="root of the seed tree (numpy needs it >= 0)")
+    iterations: Int = Field(default=200, ge=1)
     steps_per_iteration: Int | None = Field(
-        None, ge=1, le=MAX_STEPS_PER_ITERATION, description="n_step; None: env default"
+        default=None, ge=1, le=MAX_STEPS_PER_ITERATION, description="n_step; None: env default"
     )
-    n_offset: Int | None = Field(None, ge=0, description="iterations without update")
+    n_offset: Int | None = Field(default=None, ge=0, description="iterations without update")
     n_envs: Int | None = Field(
-        None,
+        default=None,
         ge=1,
         le=MAX_N_ENVS,
         description="envs stepped together; None: the agent's default_n_envs(n_step, horizon)",
     )
-    eval_every: Int = Field(5, ge=0, description="iterations between evaluations (0: only last)")
-    eval_episodes: Int | None = Field(None, ge=1, description="None: the env protocol's")
-    checkpoint_every: Int = Field(1, ge=1)
-    threads: Int = Field(1, ge=1, description="torch intra-op threads")
-    device: Device = Field("cpu", description="torch device of the agent: cpu, cuda, cuda:N, auto")
+    eval_every: Int = Field(
+        default=5, ge=0, description="iterations between evaluations (0: only last)"
+    )
+    eval_episodes: Int | None = Field(default=None, ge=1, description="None: the env protocol's")
+    checkpoint_every: Int = Field(default=1, ge=1)
+    threads: Int = Field(default=1, ge=1, description="torch intra-op threads")
+    device: Device = Field(
+        default="cpu", description="torch device of the agent: cpu, cuda, cuda:N, auto"
+    )
     loggers: Loggers = Field(
         default_factory=lambda: ["csv"],
         description="where metrics go: csv (metrics.csv, always written), tensorboard, wandb",
@@ -167,7 +173,9 @@ def train_fields(
 
 
 class AgentSection(_Strict):
-    name: str | None = Field(None, description="agent plugin; None: the env's default agent")
+    name: str | None = Field(
+        default=None, description="agent plugin; None: the env's default agent"
+    )
     params: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -424,7 +432,9 @@ def validate(data: dict[str, Any], where: str) -> RunConfig:
         ) from None
 
 
-def validate_params(kind: str, name: str, cls: type, params: dict, where: str) -> dict:
+def validate_params(
+    kind: str, name: str, cls: registry.PluginClass, params: dict, where: str
+) -> dict:
     section = registry.KIND_SINGULAR[kind]
     try:
         model = cls.Params.model_validate(params)
@@ -477,15 +487,16 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
     cur_params = deep_merge(env.curriculum_defaults(cfg.curriculum.name), cfg.curriculum.params)
     cur_params = validate_params("curricula", cfg.curriculum.name, cur_cls, cur_params, where)
     n_step = cfg.train.steps_per_iteration or env_cls.n_step
+    n_envs = cfg.train.n_envs or agent_cls.default_n_envs(n_step, env_cls.horizon)
     train = cfg.train.model_copy(
         update={
             "steps_per_iteration": n_step,
-            "n_envs": cfg.train.n_envs or agent_cls.default_n_envs(n_step, env_cls.horizon),
+            "n_envs": n_envs,
             "n_offset": env_cls.n_offset if cfg.train.n_offset is None else cfg.train.n_offset,
             "eval_episodes": cfg.train.eval_episodes or env.evaluation().episodes,
         }
     )
-    _check_iteration(train, agent_cls, agent_name, agent_params, where)
+    _check_iteration(n_step, n_envs, agent_cls, agent_name, agent_params, where)
     train = train.model_copy(update={"device": resolve_device(train.device, where)})
     from sprlcli.loggers import check_available
 
@@ -499,12 +510,11 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
 
 
 def _check_iteration(
-    train: TrainSection, agent_cls: type[Agent], agent_name: str, params: dict, where: str
+    n_step: int, n_envs: int, agent_cls: type[Agent], agent_name: str, params: dict, where: str
 ) -> None:
     """One iteration is exactly n_step env steps: all envs advance equally (checked here), and
     the agent's own settings must fit that too (its ``validate_iteration``, e.g. PPO's one
     rollout per iteration)."""
-    n_step, n_envs = train.steps_per_iteration, train.n_envs
     if n_step % n_envs:
         fits = [k for k in (1, 2, 4, 8, 16, 32) if n_step % k == 0 and k <= n_step]
         raise ConfigError(

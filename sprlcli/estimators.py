@@ -18,6 +18,7 @@ with :meth:`PerformanceEstimator.predict`.
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -240,19 +241,16 @@ class CriticEstimator(PerformanceEstimator):
     """
 
     def __init__(self, ctx: CurriculumContext) -> None:
-        if ctx.value_fn is None or ctx.initial_obs_fn is None:
-            raise ConfigError(
-                "estimator kind 'critic' needs an agent with a critic V(s) and an env that "
-                "provides initial observations; choose kind 'kernel' (or 'auto') instead"
-            )
+        _critic_fns(ctx)
         self.ctx = ctx
         self.rng = np.random.default_rng(int(ctx.rng.integers(2**63)))
 
     def predict(self, contexts: np.ndarray) -> np.ndarray:
         contexts = np.atleast_2d(np.asarray(contexts, dtype=float))
-        obs = self.ctx.initial_obs_fn(contexts, self.rng)
+        value_fn, initial_obs_fn = _critic_fns(self.ctx)
+        obs = initial_obs_fn(contexts, self.rng)
         try:
-            v = self.ctx.value_fn(obs)
+            v = value_fn(obs)
         except NotImplementedError as e:
             raise ConfigError(
                 f"estimator kind 'critic' needs an agent with a critic: {e}; "
@@ -265,6 +263,20 @@ class CriticEstimator(PerformanceEstimator):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.rng.bit_generator.state = state["rng"]
+
+
+ValueFn = Callable[[np.ndarray], np.ndarray]
+InitialObsFn = Callable[[np.ndarray, np.random.Generator], np.ndarray]
+
+
+def _critic_fns(ctx: CurriculumContext) -> tuple[ValueFn, InitialObsFn]:
+    """The context's critic and initial-observation functions; a ConfigError if it lacks one."""
+    if ctx.value_fn is None or ctx.initial_obs_fn is None:
+        raise ConfigError(
+            "estimator kind 'critic' needs an agent with a critic V(s) and an env that "
+            "provides initial observations; choose kind 'kernel' (or 'auto') instead"
+        )
+    return ctx.value_fn, ctx.initial_obs_fn
 
 
 def resolve_kind(params: EstimatorParams, space: ContextSpace) -> str:

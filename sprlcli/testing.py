@@ -24,7 +24,7 @@ import pickle
 import tempfile
 from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -72,7 +72,9 @@ def _label(kind: str, cls: type) -> str:
 # --------------------------------------------------------------------------- synthetic env
 
 # The point-mass box with a coarse grid, so grid curricula (NP-SPRL, ACL) stay cheap.
-SPACE = ContextSpace(low=[-4.0, 0.5], high=[4.0, 8.0], names=("c0", "c1"), grid=(10, 10))
+SPACE = ContextSpace(
+    low=np.array([-4.0, 0.5]), high=np.array([4.0, 8.0]), names=("c0", "c1"), grid=(10, 10)
+)
 ACTION_SPACE = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 GAMMA = 0.95
 HORIZON = 4  # short episodes: many finished episodes from few steps
@@ -238,7 +240,9 @@ def _require(ok: bool, plugin: str, prop: str, detail: str) -> None:
 
 
 def _validate_params(
-    cls: type, params: PluginParams | Mapping[str, Any] | None, plugin: str
+    cls: type[EnvPlugin] | type[Agent] | type[Curriculum[Any]],
+    params: PluginParams | Mapping[str, Any] | None,
+    plugin: str,
 ) -> PluginParams:
     if isinstance(params, PluginParams):
         return params
@@ -353,9 +357,12 @@ class _Driver:
         self.obs = self.vec.reset()
 
     def iteration(self, steps: int) -> tuple[EpisodeBatch, Any]:
-        policy = self.cur.ctx.policy_fn or standin_policy_fn(self.vec.action_space)
+        # CurriculumVecEnv passes on its BatchEnv's Box spaces and observes plain arrays.
+        action_space = cast(gym.spaces.Box, self.vec.action_space)
+        policy = self.cur.ctx.policy_fn or standin_policy_fn(action_space)
         for _ in range(steps):
-            self.obs, *_ = self.vec.step(policy(self.obs))
+            obs, *_ = self.vec.step(policy(self.obs))
+            self.obs = cast(np.ndarray, obs)
         batch = self.vec.pop_finished_batch(self.cur.ctx.space.dim)
         self.cur.observe(batch)
         return batch, self.cur.update(batch)
@@ -383,7 +390,7 @@ class _CurriculumCheck:
         self.n_envs, self.steps, self.horizon, self.n = n_envs, steps, horizon, n
         self.plugin = _label("curriculum", cls)
         self.space = env.context_space if env else SPACE
-        self.action_space = ACTION_SPACE
+        self.action_space: gym.spaces.Box = ACTION_SPACE
         if env is not None:  # the stand-in policy must act in the env's action space
             probe = env.make_batch(1, seed)
             self.action_space = probe.action_space
@@ -1031,7 +1038,7 @@ def check_agent(
             values = None  # agents without a critic may say so
         return actions, values
 
-    probe = synthetic_initial_obs(SPACE)(SPACE.uniform(5, np.random.default_rng(seed + 7)))
+    probe = synthetic_initial_obs(SPACE)(SPACE.uniform(5, np.random.default_rng(seed + 7)), None)
     agent = build(seed)
     if learn_steps:
         agent.learn(learn_steps)
