@@ -42,19 +42,19 @@ class EstimatorParams(PluginParams):
     """Which J(pi, c) estimator a curriculum uses, and its settings."""
 
     kind: Literal["auto", "kernel", "critic", "window"] = Field(
-        "auto", description="auto: window for finite supports, kernel otherwise"
+        default="auto", description="auto: window for finite supports, kernel otherwise"
     )
     value: EpisodeValue = Field(
-        "discounted_return", description="which per-episode value is the sample of J(pi, c)"
+        default="discounted_return", description="which per-episode value is the sample of J(pi, c)"
     )
     bandwidth: float | None = Field(
-        None,
+        default=None,
         gt=0,
         description="Nadaraya-Watson bandwidth h in context units (all axes); "
         "None: 0.1 * (high - low) per axis",
     )
-    history: int = Field(500, ge=1, description="episodes kept for kernel regression")
-    window: int = Field(10, ge=1, description="per-context sliding window length")
+    history: int = Field(default=500, ge=1, description="episodes kept for kernel regression")
+    window: int = Field(default=10, ge=1, description="per-context sliding window length")
 
 
 # --------------------------------------------------------------------------- pure functions

@@ -13,6 +13,7 @@ give the same trajectories for the same actions and noise.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -188,7 +189,7 @@ class PointMassBatch(BatchEnv):
         noise = self.rng.standard_normal((N_SUBSTEPS, self.num_envs, 2))
         return self.step_with_noise(actions, noise)
 
-    def rng_state(self) -> dict:
+    def rng_state(self) -> Mapping[str, Any]:
         return self.rng.bit_generator.state
 
     def set_rng_state(self, state: dict) -> None:
