@@ -181,7 +181,9 @@ class GymBatchEnv(BatchEnv):
             out.append(obs)
         return np.stack(out).astype(np.float32)
 
-    def step(self, actions):
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         obs, rew, term, trunc, succ = [], [], [], [], []
         for env, a in zip(self.envs, actions, strict=True):
             o, r, te, tr, info = env.step(a)
