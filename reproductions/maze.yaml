@@ -81,7 +81,8 @@ curricula:
     blur: 0.01
     scaling: 0.9
     ot_backend: auto
-    estimator: {kind: auto, value: success, bandwidth: null, history: 500, window: 10}
+    # The reference code's kernel bandwidth 0.3 * eps_M (docs/results/maze-quick/RUN.md).
+    estimator: {kind: auto, value: success, bandwidth: 0.3, history: 500, window: 10}
   currot:
     delta: 0.65
     epsilon: 1.0
@@ -130,8 +131,8 @@ profiles:
     description: >-
       The paper's per-run budget and evaluation protocol (400 x 10000 steps, n_offset 5, 100
       goals every 10 iterations), 3 seeds, the curricula the claims compare plus Default and
-      Random: 15 runs. Projected from Default's measured 2.2 CPU-seconds per iteration: about 4
-      to 5 CPU-hours, 2 to 2.5 hours on 2 quiet cores with --jobs 2.
+      Random: 15 runs. Measured (2026-12-15, 2-core Xeon VM): about 15.5 CPU-minutes per run,
+      3.9 CPU-hours in all, about 2 hours on 2 quiet cores with --jobs 2.
     seeds: 3
     curricula: [default, random, g_sprl, np_sprl, wb_sprl]
   short:

@@ -280,7 +280,8 @@ def test_plugin_declarations(plugin):
         "delta": 0.65,
         "epsilon": 1.0,
         "delta_h": 0.9,
-        "estimator": success,
+        # The reference code's 0.3 * eps_M (docs/results/maze-quick/RUN.md).
+        "estimator": {"value": "success", "bandwidth": 0.3},
     }
     assert plugin.curriculum_defaults("g_sprl") == {
         "delta": 0.65,

@@ -346,10 +346,19 @@ class MazeBatchEnv(BatchEnv):
 # The paper's Tables 1 to 3, maze row (and section 5.1's 50 x 50 grid for NP-SPRL). delta = .65
 # and delta_H = .9 are success rates (the authors' maze code uses the undiscounted sparse reward),
 # so the self-paced curricula estimate J from episode successes, not discounted returns.
+# WB-SPRL's kernel bandwidth is the reference code's 0.3 * eps_M = 0.3: the default (a tenth of
+# the 18-wide box, 1.8) averages the failures in the walls and the inner block into the 2-wide
+# corridor, so the performance constraint looks violated and p stalls on half of the ring
+# (measured: docs/results/maze-quick/RUN.md).
 _CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
     "g_sprl": {"delta": 0.65, "epsilon": 0.25, "estimator": {"value": "success"}},
     "np_sprl": {"delta": 0.65, "epsilon": 0.25, "grid": 50, "estimator": {"value": "success"}},
-    "wb_sprl": {"delta": 0.65, "epsilon": 1.0, "delta_h": 0.9, "estimator": {"value": "success"}},
+    "wb_sprl": {
+        "delta": 0.65,
+        "epsilon": 1.0,
+        "delta_h": 0.9,
+        "estimator": {"value": "success", "bandwidth": 0.3},
+    },
     "currot": {"delta": 0.65, "epsilon": 1.0, "estimator": {"value": "success"}},
     "alp_gmm": {"p_rand": 0.2, "n_rollout": 100, "s_buffer": 500},
     "goal_gan": {"delta_noise": 0.1, "n_rollout": 100, "p_success": 0.3},
