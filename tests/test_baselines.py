@@ -181,6 +181,53 @@ def test_goal_gan_generates_goals_of_intermediate_difficulty():
     assert SPACE.contains(cur.sample(100)).all()
 
 
+def _reference_lsgan_steps(g, d, g_opt, d_opt, goals, labels, steps, batch, noise_dim, rng):
+    """The LSGAN loop as written before the generator step froze D (the specification)."""
+    from sprl_curricula.goal_gan import lsgan_discriminator_loss, lsgan_generator_loss
+
+    x_all = torch.as_tensor(goals, dtype=torch.float32)
+    y_all = torch.as_tensor(labels, dtype=torch.float32)
+    for _ in range(steps):
+        idx = torch.as_tensor(rng.integers(len(x_all), size=batch))
+        z = torch.as_tensor(rng.standard_normal((batch, noise_dim)), dtype=torch.float32)
+        with torch.no_grad():
+            fake = g(z)
+        d_loss = lsgan_discriminator_loss(
+            d(x_all[idx]).squeeze(-1), y_all[idx], d(fake).squeeze(-1)
+        )
+        d_opt.zero_grad()
+        d_loss.backward()
+        d_opt.step()
+        z = torch.as_tensor(rng.standard_normal((batch, noise_dim)), dtype=torch.float32)
+        g_loss = lsgan_generator_loss(d(g(z)).squeeze(-1))
+        g_opt.zero_grad()
+        g_loss.backward()
+        g_opt.step()
+
+
+def test_lsgan_steps_match_the_reference_bit_for_bit():
+    from sprl_curricula.goal_gan import GoalGenerator, mlp, train_lsgan
+
+    def build():
+        torch.manual_seed(3)
+        g = GoalGenerator(2, [16, 16], SPACE.low, SPACE.high)
+        d = mlp([2, 16, 1])
+        opts = [torch.optim.RMSprop(m.parameters(), lr=1e-3, foreach=True) for m in (g, d)]
+        return g, d, *opts
+
+    data = np.random.default_rng(0)
+    goals = SPACE.uniform(50, data)
+    labels = (data.random(50) < 0.4).astype(float)
+    ours, ref = build(), build()
+    train_lsgan(*ours, goals, labels, 20, 8, 2, np.random.default_rng(1))
+    _reference_lsgan_steps(*ref, goals, labels, 20, 8, 2, np.random.default_rng(1))
+    for a, b in zip(ours[0].state_dict().values(), ref[0].state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    for a, b in zip(ours[1].state_dict().values(), ref[1].state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    assert all(p.requires_grad for p in ours[1].parameters())  # D trainable again
+
+
 def test_goal_gan_repeats_each_goal_for_its_label():
     cur = GoalGAN(small_gan_params(pretrain_steps=0, rollouts_per_goal=3), make_ctx(2))
     c = cur.sample(7)

@@ -71,6 +71,11 @@ def lsgan_generator_loss(d_fake: torch.Tensor) -> torch.Tensor:
     return ((d_fake - LSGAN_C) ** 2).mean()
 
 
+def _requires_grad(params: Sequence[nn.Parameter], flag: bool) -> None:
+    for p in params:
+        p.requires_grad_(flag)
+
+
 @single_threaded(blas=False)
 def train_lsgan(
     generator: nn.Module,
@@ -89,6 +94,7 @@ def train_lsgan(
     x_all = torch.as_tensor(goals, dtype=torch.float32)
     y_all = torch.as_tensor(labels, dtype=torch.float32)
     d_loss = g_loss = torch.tensor(0.0)
+    d_params = list(discriminator.parameters())
     for _ in range(steps):
         idx = torch.as_tensor(rng.integers(len(x_all), size=batch_size))
         z = torch.as_tensor(rng.standard_normal((batch_size, noise_dim)), dtype=torch.float32)
@@ -101,10 +107,16 @@ def train_lsgan(
         d_loss.backward()
         d_opt.step()
         z = torch.as_tensor(rng.standard_normal((batch_size, noise_dim)), dtype=torch.float32)
-        g_loss = lsgan_generator_loss(discriminator(generator(z)).squeeze(-1))
-        g_opt.zero_grad()
-        g_loss.backward()
-        g_opt.step()
+        # D's weight gradients of the generator step would be discarded by the next
+        # d_opt.zero_grad(): not computing them leaves every result bit for bit the same.
+        _requires_grad(d_params, False)
+        try:
+            g_loss = lsgan_generator_loss(discriminator(generator(z)).squeeze(-1))
+            g_opt.zero_grad()
+            g_loss.backward()
+            g_opt.step()
+        finally:
+            _requires_grad(d_params, True)
     return float(d_loss.detach()), float(g_loss.detach())
 
 

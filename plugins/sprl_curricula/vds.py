@@ -141,7 +141,9 @@ class VDS(Curriculum[VDSParams]):
     def _build(self, in_dim: int) -> None:
         with seeded_torch(self.rng):
             self.model = QEnsemble(self.params.n_members, in_dim, self.params.hidden)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.params.lr, foreach=True)
+        # Fused: one kernel per step for all parameters, ~11 % of the update (benchmarks/
+        # results/run_cost.md); the same Adam update up to float round-off.
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.params.lr, fused=True)
 
     def ensemble_disagreement(self, contexts: np.ndarray) -> np.ndarray:
         """std_e Q_e(s0(c), pi(s0(c))) for each context (the ensemble must exist)."""
