@@ -25,6 +25,10 @@ the runs it projects the point-mass ``paper`` profile (every curriculum x 2 targ
 ``--jobs`` runs at a time on as many cores: sum of the measured walls x 20 / jobs (mu1 is
 assumed to cost what mu2 does; ``--target mu1`` measures it).
 
+``--n-envs N`` trains every run with N envs instead of the spec's 16 (PPO then collects the
+same 4096 steps per iteration in 4096 / N steps per env): what PPO's own cost does to the
+projection, as a decision about the spec rather than about sprl's overhead.
+
 ``--iterations N`` trains only N iterations (for development); the table then extrapolates
 each part to 200 iterations (per-iteration parts x 200 / N, start-up once) and says so.
 Each run's numbers are saved as ``DIR/<curriculum>.json`` (``--results``), so a long
@@ -78,8 +82,11 @@ GOAL_UPDATE_OVER_LEARN = 0.25
 # --------------------------------------------------------------------------- one run
 
 
-def run_config(curriculum: str, target: str, iterations: int | None) -> dict[str, Any]:
-    """The spec's paper-profile config of ``curriculum`` on ``target``, seed 0, as a dict."""
+def run_config(
+    curriculum: str, target: str, iterations: int | None, n_envs: int | None = None
+) -> dict[str, Any]:
+    """The spec's paper-profile config of ``curriculum`` on ``target``, seed 0, as a dict
+    (``n_envs`` overrides the spec's ``train.n_envs``)."""
     from sprlcli import specs
 
     spec = specs.load_spec(SPEC)
@@ -91,6 +98,8 @@ def run_config(curriculum: str, target: str, iterations: int | None) -> dict[str
     cfg = runs[0].config.model_dump(mode="json")
     if iterations is not None:
         cfg["train"]["iterations"] = iterations
+    if n_envs is not None:
+        cfg["train"]["n_envs"] = n_envs
     return cfg
 
 
@@ -215,12 +224,13 @@ def table(records: list[dict[str, Any]], jobs: int) -> str:
         "| checkpoint s | start-up s | run / learn | median upd / learn | ckpt MiB |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    total = total_cpu = 0.0
+    total = total_cpu = total_learn = 0.0
     for r in records:
         p = r["parts"]
         e = extrapolate(p) if p["iterations"] != PAPER_ITERATIONS else p
         total += e["wall_s"]
         total_cpu += e["cpu_s"]
+        total_learn += e["learn_s"]
         ratio = e["wall_s"] / e["learn_s"]
         upd = p["median_curriculum_s"] / p["median_learn_s"]
         its = str(p["iterations"])
@@ -243,7 +253,9 @@ def table(records: list[dict[str, Any]], jobs: int) -> str:
         f"Projected point-mass paper profile ({len(CURRICULA)} curricula x 2 targets x 10 "
         f"seeds at {jobs} jobs on {jobs} cores, from the mean of these {n} runs): "
         f"{projected / 3600:.2f} h from their wall times, {projected_cpu / 3600:.2f} h from "
-        "their CPU times (what the runs need when nothing else loads the cores)."
+        "their CPU times (what the runs need when nothing else loads the cores); PPO's "
+        f"learning alone is {total_learn / total:.0%} of it, "
+        f"{projected_cpu * total_learn / total / 3600:.2f} h."
     )
     lines.append("(x: misses the goal, run / learn <= 1.3 or median update / learn <= 0.25.)")
     return "\n".join(lines)
@@ -255,6 +267,9 @@ def main() -> None:
     ap.add_argument("--target", default="mu2")
     ap.add_argument("--iterations", type=int, default=None, help="default: the spec's 200")
     ap.add_argument("--jobs", type=int, default=2, help="parallel runs of the projection")
+    ap.add_argument(
+        "--n-envs", type=int, default=None, help="train.n_envs for every run (default: the spec's)"
+    )
     ap.add_argument("--results", type=Path, default=Path(tempfile.gettempdir()) / "sprl_run_cost")
     ap.add_argument("--report", action="store_true", help="only print the saved results")
     ap.add_argument(
@@ -268,13 +283,14 @@ def main() -> None:
     names = [c.strip() for c in args.curricula.split(",") if c.strip()]
     if not args.report:
         for name in names:
-            cfg = run_config(name, args.target, args.iterations)
+            cfg = run_config(name, args.target, args.iterations, args.n_envs)
             load = os.getloadavg()
             with tempfile.TemporaryDirectory(prefix=f"run_cost_{name}_") as tmp:
                 res = train_once(cfg, Path(tmp))
             record = {
                 "curriculum": name,
                 "target": args.target,
+                "n_envs": cfg["train"]["n_envs"],
                 "parts": split(res, cfg["train"]["n_offset"]),
                 "load_before": load,
                 "load_after": os.getloadavg(),
@@ -304,7 +320,8 @@ def main() -> None:
         f"{', '.join(sorted({r['commit'] for r in records}))}; dates "
         f"{min(r['date'] for r in records)} to {max(r['date'] for r in records)}; "
         f"load (1 min) {min(r['load_before'][0] for r in records):.1f} to "
-        f"{max(r['load_after'][0] for r in records):.1f}; target {records[0]['target']}."
+        f"{max(r['load_after'][0] for r in records):.1f}; target {records[0]['target']}; "
+        f"n_envs {', '.join(sorted({str(r.get('n_envs', 16)) for r in records}))}."
     )
     print()
     print(table(records, args.jobs))

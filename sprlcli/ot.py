@@ -202,10 +202,6 @@ def merge_duplicates(y: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return unique, np.bincount(inverse.reshape(-1), weights=b, minlength=len(unique))
 
 
-def _distinct_rows(x: np.ndarray) -> bool:
-    return len(np.unique(x, axis=0)) == len(x)
-
-
 def _snap_whole_rows(plan: np.ndarray, a: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
     """Rows sending all their mass but round-off to one target send exactly ``a_i`` there.
 
@@ -227,15 +223,16 @@ def _exact(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[
         return _exact_1d(x, y, a, b)
     # Targets such as the point-mass mu2 (500 samples of 2 atoms) or WB-SPRL's p_J
     # (resampled candidates) repeat points; the network simplex on 500 x 2 instead of
-    # 500 x 500 takes 1 ms instead of 15. For distinct sources the optimal assignment is
-    # unique up to the copies of a point, so the merged problem has the same map (bit for
-    # bit once whole rows are snapped; tests/test_ot.py) and the same cost up to round-off.
-    # Repeated sources make the optimum degenerate (merging would pick another optimal
-    # plan, another map): those problems are solved as given.
-    merged = _distinct_rows(x)
-    if merged:
-        merged_y, merged_b = merge_duplicates(y, b)
-        merged = len(merged_y) < len(y)
+    # 500 x 500 takes 1 ms instead of 15. The merged problem's plan, its merged columns split
+    # among the copies, is an optimal plan of the given one: same cost up to round-off, and
+    # the same barycentric map, as copies are the same point. For distinct sources the optimal
+    # assignment is unique up to the copies, so the map is the unmerged solve's bit for bit
+    # once whole rows are snapped (tests/test_ot.py). Repeated sources (CURROT's repaired
+    # particles, particles clipped onto the same corner) make the optimum degenerate: the
+    # merged solve may then hand the copies of a source their targets in another order, an
+    # equally optimal map with the same set of (source, image) pairs.
+    merged_y, merged_b = merge_duplicates(y, b)
+    merged = len(merged_y) < len(y)
     if merged:
         y, b = merged_y, merged_b
     cost = cdist(x, y, "sqeuclidean")

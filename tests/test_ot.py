@@ -341,6 +341,31 @@ def test_exact_transport_merges_repeated_targets_without_changing_the_map():
     assert u.tolist() == [[0.0, 0.0], [1.0, 2.0]] and m == pytest.approx([1 / 3, 2 / 3])
 
 
+def test_exact_transport_with_repeated_sources_merges_to_an_equally_optimal_map():
+    """Repeated sources (CURROT's repaired particles) onto mu2-like targets: the merged solve
+    is an optimal plan too (same cost), every source goes whole to one target, and the
+    (source, image) pairs are the unmerged solve's, up to the order among a source's copies."""
+    import ot
+
+    rng = np.random.default_rng(4)
+    distinct = rng.uniform([-4, 0.5], [4, 8], size=(120, 2))
+    x = distinct[rng.integers(0, 120, 300)]  # ~110 distinct sources, most repeated
+    y = np.array([[-3.0, 0.5], [3.0, 0.5]])[rng.integers(0, 2, 300)]
+    a = np.full(300, 1 / 300)
+    cost = cdist(x, y, "sqeuclidean")
+    plan = ot.emd(a, a, cost, numItermax=10**7)
+    want = plan @ y / plan.sum(axis=1, keepdims=True)
+    res = sot.transport(x, y, backend="exact")
+    assert res.cost == pytest.approx(float(np.sum(plan * cost)), rel=1e-12)
+    atoms = {(-3.0, 0.5), (3.0, 0.5)}
+    assert {tuple(r) for r in res.mapped.tolist()} <= atoms
+
+    def pairs(mapped):
+        return sorted(map(tuple, np.hstack([x, mapped]).round(12).tolist()))
+
+    assert pairs(res.mapped) == pairs(want)
+
+
 @pytest.mark.parametrize("k", [2, 3])
 def test_barycenter_w2_from_its_own_transports(k):
     """K = 2: the geodesic split of W2 between the inputs; K = 3, converged: the last maps'
