@@ -151,3 +151,21 @@ def test_small_steps_accumulate_on_a_finite_support():
     assert np.all(np.min(np.abs(c - support.T), axis=1) == 0.0)  # played on the support
     assert c.mean() < start - 0.05
     assert np.all(np.isin(cur.snapshot().particles, support))
+
+
+def test_particle_params_base_keeps_each_tables_field_order():
+    # ParticleParams declares n_particles / estimator for the type checker only: as pydantic
+    # fields they would lead every dumped config.yaml instead of sitting where each table has them.
+    from sprl_curricula.particles import ParticleParams
+    from sprl_curricula.wb_sprl import WBSPRLParams
+
+    assert issubclass(CURROTParams, ParticleParams) and issubclass(WBSPRLParams, ParticleParams)
+    assert ParticleParams.model_fields == {}
+    assert list(CURROTParams.model_fields) == [
+        "delta", "epsilon", "n_particles", "buffer_size", "n_line_search",
+        "blur", "scaling", "ot_backend", "estimator",
+    ]  # fmt: skip
+    assert list(WBSPRLParams.model_fields) == [
+        "delta", "delta_h", "epsilon", "n_particles", "n_candidates",
+        "blur", "scaling", "ot_backend", "estimator",
+    ]  # fmt: skip

@@ -22,9 +22,15 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from sprl_curricula.particles import OTBackend, OTBlur, OTScaling, ParticleCurriculum
+from sprl_curricula.particles import (
+    OTBackend,
+    OTBlur,
+    OTScaling,
+    ParticleCurriculum,
+    ParticleParams,
+)
 from sprlcli import ot
-from sprlcli.api import CurriculumContext, EpisodeBatch, PluginParams
+from sprlcli.api import CurriculumContext, EpisodeBatch
 from sprlcli.estimators import EstimatorParams, episode_values
 
 PerfFn = Callable[[np.ndarray], np.ndarray]
@@ -107,7 +113,7 @@ def update_success_buffer(
 # --------------------------------------------------------------------------- plugin
 
 
-class CURROTParams(PluginParams):
+class CURROTParams(ParticleParams):
     """CURROT's parameters (defaults: the point-mass values of WB-SPRL, REFERENCE Table 1)."""
 
     delta: float = Field(
@@ -155,6 +161,10 @@ class CURROT(ParticleCurriculum[CURROTParams]):
         p = self.params
         return ot.monge_map(x, targets, backend=p.ot_backend, blur=p.blur, scaling=p.scaling)
 
+    def _w2(self, x: np.ndarray, y: np.ndarray) -> float:
+        p = self.params
+        return float(ot.w2(x, y, backend=p.ot_backend, blur=p.blur, scaling=p.scaling))
+
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
         t0 = time.perf_counter()
         p = self.params
@@ -183,9 +193,8 @@ class CURROT(ParticleCurriculum[CURROTParams]):
         target_move = float(np.mean(t**2 * sq))
         w2: dict[str, float] = {}
         if self.w2_due():
-            kw = {"backend": p.ot_backend, "blur": p.blur, "scaling": p.scaling}
-            w2["w2_to_mu_before"] = float(ot.w2(self.particles, mu, **kw))
-            w2["w2_to_mu"] = float(ot.w2(new, mu, **kw))
+            w2["w2_to_mu_before"] = self._w2(self.particles, mu)
+            w2["w2_to_mu"] = self._w2(new, mu)
         self.n_updates += 1
         # Mean squared move including repairs (which the trust region does not bound).
         move = float(np.mean(np.sum((new - self.particles) ** 2, axis=1)))

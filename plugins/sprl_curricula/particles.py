@@ -10,15 +10,30 @@ particles themselves stay continuous so that small steps accumulate), estimate J
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Annotated, Any, ClassVar, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, TypeVar
 
 import numpy as np
 from pydantic import Field
 
 from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
-from sprlcli.estimators import build_estimator
+from sprlcli.estimators import EstimatorParams, build_estimator
 
-P = TypeVar("P", bound=PluginParams)
+
+class ParticleParams(PluginParams):
+    """Base of the particle curricula's ``Params``: the fields :class:`ParticleCurriculum` reads.
+
+    They are declared for the type checker only. Pydantic puts a base's fields before the
+    subclass's, so real fields here would move ``n_particles`` and ``estimator`` to the front of
+    every dumped config.yaml and ``sprl plugins`` listing; each subclass declares them itself,
+    with its own defaults and descriptions, in the order its table has them.
+    """
+
+    if TYPE_CHECKING:
+        n_particles: int
+        estimator: EstimatorParams
+
+
+P = TypeVar("P", bound=ParticleParams)
 
 # The optimal-transport settings both particle curricula's Params share (sprlcli.ot).
 OTBlur = Annotated[float, Field(gt=0, description="entropic OT blur of the Monge maps (GeomLoss)")]
@@ -39,8 +54,8 @@ def sample_particles(particles: np.ndarray, n: int, rng: np.random.Generator) ->
 class ParticleCurriculum(Curriculum[P]):
     """N particles initialised from the env's 'particles' initial distribution p_0.
 
-    Subclasses set ``self.particles`` in :meth:`update`; their ``Params`` must have the fields
-    ``n_particles`` and ``estimator``.
+    Subclasses set ``self.particles`` in :meth:`update`; their ``Params`` derive from
+    :class:`ParticleParams` and declare its fields ``n_particles`` and ``estimator``.
     """
 
     state_fields: ClassVar[tuple[str, ...]] = ("particles", "estimator", "n_updates")

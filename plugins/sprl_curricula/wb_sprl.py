@@ -27,9 +27,15 @@ import numpy as np
 from pydantic import Field, model_validator
 from scipy.optimize import minimize
 
-from sprl_curricula.particles import OTBackend, OTBlur, OTScaling, ParticleCurriculum
+from sprl_curricula.particles import (
+    OTBackend,
+    OTBlur,
+    OTScaling,
+    ParticleCurriculum,
+    ParticleParams,
+)
 from sprlcli import ot
-from sprlcli.api import CurriculumContext, EpisodeBatch, PluginParams
+from sprlcli.api import CurriculumContext, EpisodeBatch
 from sprlcli.estimators import EstimatorParams
 
 log = logging.getLogger(__name__)
@@ -276,7 +282,7 @@ def maximise_performance(
 # --------------------------------------------------------------------------- plugin
 
 
-class WBSPRLParams(PluginParams):
+class WBSPRLParams(ParticleParams):
     """WB-SPRL's parameters (paper Table 1; defaults are the point-mass values)."""
 
     delta: float = Field(4.0, description="performance threshold delta: 1/N sum J(c_n) >= delta")
