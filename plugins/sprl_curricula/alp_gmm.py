@@ -138,6 +138,7 @@ class ALPGMM(Curriculum[ALPGMMParams]):
         space, rng = self.ctx.space, self.rng
         if self.gmm_means is None:
             return space.uniform(n, rng)
+        assert self.gmm_covariances is not None  # _fit sets the whole mixture at once
         out = sample_alp_gmm(self.gmm_means, self.gmm_covariances, n, rng, space.low, space.high)
         rand = rng.random(n) < self.params.p_rand
         if rand.any():
@@ -194,6 +195,8 @@ class ALPGMM(Curriculum[ALPGMMParams]):
         particles = super().snapshot().particles
         if self.gmm_means is None:
             return Snapshot(particles=particles)
+        # _fit sets the whole mixture at once.
+        assert self.gmm_weights is not None and self.gmm_covariances is not None
         mixture = {
             "gmm_weights": self.gmm_weights,
             "gmm_means": self.gmm_means,

@@ -601,13 +601,14 @@ class GSPRL(Curriculum[GSPRLParams]):
         if perf_old >= p.delta:
             self.delta_reached = True
         maximise_j = not self.delta_reached
-        bound_active = self.std_lb is not None and kl_before > p.kl_threshold
+        std_lb = self.std_lb
+        bound_active = std_lb is not None and kl_before > p.kl_threshold
         bounds = None
         x_old = pack(self.mean, self.chol)
-        if bound_active:
+        if std_lb is not None and bound_active:
             d = self.mean.size
             lb = np.full(x_old.size, -np.inf)
-            lb[d : 2 * d] = np.log(self.std_lb)
+            lb[d : 2 * d] = np.log(std_lb)
             bounds = Bounds(lb, np.full(x_old.size, np.inf))
         problem = UpdateProblem(
             batch.contexts, values, self.mean, self.chol, self._kl_fn(self.rng), maximise_j

@@ -43,6 +43,10 @@ def mlp(sizes: Sequence[int]) -> nn.Sequential:
 class GoalGenerator(nn.Module):
     """G(z) = center + half_range * tanh(MLP(z)): always inside the context box."""
 
+    # Registered buffers: declared so the checker sees Tensors, not Module.__getattr__'s union.
+    center: torch.Tensor
+    half_range: torch.Tensor
+
     def __init__(self, noise_dim: int, layers: Sequence[int], low: np.ndarray, high: np.ndarray):
         super().__init__()
         self.net = mlp([noise_dim, *layers, len(low)])
@@ -202,7 +206,7 @@ class GoalGAN(Curriculum[GoalGANParams]):
         return self.ctx.space.project(goals)
 
     def sample(self, n: int) -> np.ndarray:
-        out = []
+        out: list[np.ndarray] = []
         while len(out) < n:
             if not self.queue:
                 fresh = self._new_goals(max(1, n - len(out)), self.rng)

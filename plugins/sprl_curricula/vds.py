@@ -147,6 +147,7 @@ class VDS(Curriculum[VDSParams]):
         """std_e Q_e(s0(c), pi(s0(c))) for each context (the ensemble must exist)."""
         if self.ctx.initial_obs_fn is None or self.ctx.policy_fn is None:
             raise RuntimeError("VDS needs CurriculumContext.initial_obs_fn and policy_fn")
+        assert self.model is not None, "the ensemble is built by the first update that trains it"
         s0 = np.asarray(self.ctx.initial_obs_fn(contexts, self.rng), dtype=np.float32)
         a0 = np.asarray(self.ctx.policy_fn(s0), dtype=np.float32).reshape(len(s0), -1)
         with torch.no_grad(), single_threaded(blas=False):
@@ -202,6 +203,7 @@ class VDS(Curriculum[VDSParams]):
         info: dict[str, Any] = {
             "transitions": 0 if self.buffer is None else len(self.buffer["rewards"])
         }
+        score: Callable[[np.ndarray], np.ndarray]
         if self.disagreement_fn is None:
             if self.buffer is None or len(self.buffer["rewards"]) == 0:
                 return {**info, "trained": False}
@@ -215,6 +217,7 @@ class VDS(Curriculum[VDSParams]):
             x_next = np.concatenate([b["next_obs"], next_a.reshape(len(x), -1)], axis=1)
             if self.model is None:
                 self._build(x.shape[1])
+            assert self.model is not None and self.optimizer is not None  # _build sets both
             p = self.params
             losses = train_q_ensemble(
                 self.model,
@@ -247,6 +250,7 @@ class VDS(Curriculum[VDSParams]):
     def snapshot(self) -> Snapshot:
         if self.candidates is None:  # uniform samples until the first update
             return super().snapshot()
+        assert self.probs is not None  # update sets candidates and probs together
         return Snapshot(particles=self.candidates.copy(), weights=self.probs.copy())
 
     def state_dict(self) -> dict[str, Any]:
