@@ -18,9 +18,10 @@ most 3 * 0.1 = 0.3 (Euclidean).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import mujoco
@@ -205,8 +206,10 @@ class MazeEnv(PaintedFrames, gym.Env):
     top-down frame drawn from the model's wall geoms (:mod:`sprl_envs.frames`).
     """
 
+    # gym.Env types it as any Space; this env's is always observation_space(model)'s Box.
+    observation_space: gym.spaces.Box
     # One env step is frame_skip (10) simulator steps of 0.01 s.
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(
         self,
@@ -320,10 +323,10 @@ class MazeBatchEnv(BatchEnv):
             self._qpos[i], self._qvel[i] = d.qpos, d.qvel
         return make_obs(self._qpos[idx], self._qvel[idx], self.goals[idx], self.observation_space)
 
-    def rng_state(self) -> list[dict]:
+    def rng_state(self) -> list[Mapping[str, Any]]:
         return [r.bit_generator.state for r in self.rngs]
 
-    def set_rng_state(self, state: list[dict]) -> None:
+    def set_rng_state(self, state: list[Mapping[str, Any]]) -> None:
         for r, st in zip(self.rngs, state, strict=True):
             r.bit_generator.state = st
 
@@ -399,8 +402,9 @@ class MazePlugin(EnvPlugin):
     class Params(PluginParams):
         """The maze has no free parameters; ``batched`` only picks the implementation."""
 
+        # default= by keyword: the checker reads a positional default as a required field.
         batched: bool = Field(
-            True,
+            default=True,
             description="step all envs in one MazeBatchEnv (same semantics as a GymBatchEnv "
             "over MazeEnv, less overhead) instead of a GymBatchEnv",
         )
@@ -469,7 +473,13 @@ def render_maze(
     for a, b in zip(lo, hi, strict=True):
         ax.add_patch(Rectangle(a, *(b - a), facecolor="black", edgecolor="none", zorder=1))
     ax.add_patch(
-        Rectangle(START_LOW, *(START_HIGH - START_LOW), facecolor="red", alpha=0.4, zorder=2)
+        Rectangle(
+            (float(START_LOW[0]), float(START_LOW[1])),
+            *(START_HIGH - START_LOW),
+            facecolor="red",
+            alpha=0.4,
+            zorder=2,
+        )
     )
     if contexts is not None and len(contexts):
         c = np.atleast_2d(contexts)

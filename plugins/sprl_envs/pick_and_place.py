@@ -162,6 +162,7 @@ class ScriptedController:
                     continue
                 return np.array([0.0, 0.0, 0.0, -1.0])
             target = (cube + [0.0, 0.0, ABOVE], cube, None, obs["desired_goal"])[self.phase]
+            assert target is not None  # phase 2 (close) has no target: it returned above
             if np.linalg.norm(target - grip) < SWITCH_TOL:
                 self.phase += 1
                 continue
@@ -437,6 +438,7 @@ class PickAndPlacePlugin(EnvPlugin):
     agent_table = _AGENT_DEFAULTS
     curriculum_table = _CURRICULUM_DEFAULTS
     Params = PickAndPlaceParams
+    params: PickAndPlaceParams  # what EnvPlugin.__init__ stores: the validated Params
     gamma = GAMMA
     horizon = HORIZON
     default_agent = "sac"

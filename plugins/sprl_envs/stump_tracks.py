@@ -25,7 +25,7 @@ import importlib.util
 import sys
 from pathlib import Path
 from types import ModuleType
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -53,6 +53,8 @@ def _load_bipedal_walker() -> ModuleType:
         return sys.modules[name]
     path = Path(gym.__file__).parent / "envs" / "box2d" / "bipedal_walker.py"
     spec = importlib.util.spec_from_file_location(name, path)
+    # A .py path always gets a spec with a source loader.
+    assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     spec.loader.exec_module(module)
@@ -60,7 +62,12 @@ def _load_bipedal_walker() -> ModuleType:
 
 
 _bw = _load_bipedal_walker()
-BipedalWalker = _bw.BipedalWalker
+if TYPE_CHECKING:
+    # The checker reads the class from its module; at run time it comes from _bw, which also
+    # loads without pygame.
+    from gymnasium.envs.box2d.bipedal_walker import BipedalWalker
+else:
+    BipedalWalker = _bw.BipedalWalker
 TERRAIN_HEIGHT = _bw.TERRAIN_HEIGHT
 TERRAIN_LENGTH = _bw.TERRAIN_LENGTH
 TERRAIN_STARTPAD = _bw.TERRAIN_STARTPAD
@@ -297,6 +304,7 @@ def draw_world(ax: Any, env: StumpTracksEnv) -> None:
     ax.axvline(FINISH_X, color="tab:red", lw=0.8, ls="--")
     ax.set_xlim(0, xmax)
     top = y + float(np.max(env.stump_heights, initial=0.0)) * TERRAIN_STEP
+    assert env.hull is not None  # BipedalWalker creates it at reset; only reset envs are drawn
     ax.set_ylim(0, max(top, env.hull.position[1]) + 1.5)
     ax.set_aspect("equal")
     ax.set_xlabel("x (world units)")
@@ -319,8 +327,9 @@ _CURRICULUM_DEFAULTS: dict[str, dict[str, Any]] = {
 class StumpTracksParams(PluginParams):
     """Parameters of the stump-tracks env plugin."""
 
+    # default= by keyword: the checker reads a positional default as a required field.
     variant: Literal["default", "mostly_unfeasible", "mostly_trivial"] = Field(
-        "default",
+        default="default",
         description=(
             "Task space of the context c = (h, spacing): default [0, 3] x [0, 6], "
             "mostly_unfeasible [0, 9] x [0, 6], mostly_trivial [-3, 3] x [0, 6]."
@@ -350,6 +359,7 @@ class StumpTracksPlugin(EnvPlugin):
     agent_table = _AGENT_DEFAULTS
     curriculum_table = _CURRICULUM_DEFAULTS
     Params = StumpTracksParams
+    params: StumpTracksParams  # what EnvPlugin.__init__ stores: the validated Params
     gamma = 0.99
     horizon = HORIZON
     default_agent = "sac"
