@@ -39,7 +39,7 @@ ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
 }
 # Constructor arguments the loop owns.
 _RESERVED = {"self", "policy", "env", "seed", "device", "verbose", "_init_setup_model"}
-DEFAULT_POLICY_KWARGS = {"net_arch": [128, 128, 128], "activation_fn": "tanh"}
+DEFAULT_POLICY_KWARGS: dict[str, Any] = {"net_arch": [128, 128, 128], "activation_fn": "tanh"}
 
 
 def sb3_parameters(algo: type[BaseAlgorithm]) -> dict[str, inspect.Parameter]:
@@ -171,7 +171,9 @@ class SB3Params(PluginParams):
     @model_validator(mode="after")
     def _known_keys(self) -> SB3Params:
         allowed = sb3_parameters(self.algo)
-        for key, value in (self.model_extra or {}).items():
+        extra = self.model_extra
+        assert extra is not None  # extra="allow" keeps the SB3 keyword arguments in a dict
+        for key, value in extra.items():
             if key == "tensorboard_log":
                 raise ValueError(
                     "tensorboard_log is not an agent parameter in sprl: use --logger "
@@ -184,9 +186,8 @@ class SB3Params(PluginParams):
                     f"{did_you_mean(key, allowed, clause=True)} "
                     f"Allowed: {', '.join(sorted(allowed))}"
                 )
-            value = self.model_extra[key] = _check_value(self.algo, key, value)
+            value = extra[key] = _check_value(self.algo, key, value)
             check_ranges(key, value)
-        extra = self.model_extra or {}
         check_tensorboard_log(extra.get("tensorboard_log"))
         build_policy_kwargs(extra.get("policy_kwargs"))  # names must resolve
         return self
@@ -258,7 +259,7 @@ def build_policy_kwargs(
     (PPO's: Adam ``eps=1e-5``), so an agent passes them as ``default_optimizer_kwargs`` to keep
     them when the kwargs are built here.
     """
-    kw = dict(DEFAULT_POLICY_KWARGS)
+    kw: dict[str, Any] = dict(DEFAULT_POLICY_KWARGS)
     kw.update(raw or {})
     check_net_arch(kw.get("net_arch"))
     if "optimizer_class" not in kw:
@@ -366,6 +367,7 @@ class PPOAgent(SB3Agent):
 
     Params = PPOParams
     algo = PPO
+    model: PPO  # what algo builds and loads: its policy has the critic (predict_values)
     sb3_optimizer_defaults: ClassVar[dict[str, Any]] = {"eps": 1e-5}  # ActorCriticPolicy's
 
     @classmethod
@@ -423,6 +425,7 @@ class SACAgent(SB3Agent):
 
     Params = SACParams
     algo = SAC
+    model: SAC  # what algo builds and loads: actor, critics and the replay buffer's save/load
 
     def constructor_kwargs(self, params: SB3Params, ctx: AgentContext) -> dict[str, Any]:
         kwargs = super().constructor_kwargs(params, ctx)
