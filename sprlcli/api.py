@@ -30,13 +30,30 @@ import copy
 import typing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Generic, TypeVar, cast
+from typing import (
+    TYPE_CHECKING,
+    ClassVar,
+    Generic,
+    Protocol,
+    SupportsFloat,
+    TypeAlias,
+    TypeVar,
+    cast,
+)
 
 import gymnasium as gym
 import numpy as np
+import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict
 
 from sprlcli.contexts import ContextSpace, Distribution
+
+if TYPE_CHECKING:
+    # Only named in annotations: importing SB3 (and torch) here would slow every import of the
+    # contracts.
+    from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.type_aliases import MaybeCallback
+    from stable_baselines3.common.vec_env import VecEnv
 
 API_VERSION = 2
 # Versions whose plugins still load, with a deprecation notice naming plugin and distribution:
@@ -50,8 +67,21 @@ DEPRECATED_API_VERSIONS = frozenset({1})
 SNAPSHOT_SEED = 12345
 SNAPSHOT_SAMPLES = 500
 
+# The arrays the contracts exchange, by dtype (numpy's bare ``np.ndarray`` is ndarray[Any,
+# dtype[Any]]): contexts, returns, observations and actions are float arrays (float64, or the
+# float32 of GymBatchEnv's observations), flags bool, indices and lengths numpy's default int.
+FloatArray: TypeAlias = npt.NDArray[np.float32 | np.float64]
+BoolArray: TypeAlias = npt.NDArray[np.bool_]
+IntArray: TypeAlias = npt.NDArray[np.intp]
 
-class PluginParams(BaseModel):
+# What a batch keeps of its noise for a checkpoint: numpy bit-generator states
+# (``Generator.bit_generator.state``), one or one per env; None when there is nothing to keep.
+RNGState: TypeAlias = "Mapping[str, object] | Sequence[Mapping[str, object]] | None"
+
+
+# pydantic's BaseModel has Any in its own signatures (``__init__(**data: Any)``), which every
+# subclass inherits; the flag cannot be met at the class statement.
+class PluginParams(BaseModel):  # type: ignore[explicit-any]
     """Base of every plugin's parameter model: unknown keys are errors, not silently ignored."""
 
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
@@ -68,24 +98,24 @@ class EpisodeRecord:
     undiscounted return; ``initial_obs`` lets critic-based estimators evaluate V(s0, c).
     """
 
-    context: np.ndarray
+    context: FloatArray
     discounted_return: float
     ret: float
     success: bool
     length: int
-    initial_obs: np.ndarray | None = None
+    initial_obs: FloatArray | None = None
 
 
 @dataclass
 class EpisodeBatch:
     """The episodes finished since the last curriculum update, as arrays."""
 
-    contexts: np.ndarray  # (n, d)
-    discounted_returns: np.ndarray  # (n,)
-    returns: np.ndarray  # (n,)
-    successes: np.ndarray  # (n,) bool
-    lengths: np.ndarray  # (n,) int
-    initial_obs: np.ndarray | None = None  # (n, obs_dim)
+    contexts: FloatArray  # (n, d)
+    discounted_returns: FloatArray  # (n,)
+    returns: FloatArray  # (n,)
+    successes: BoolArray  # (n,)
+    lengths: IntArray  # (n,)
+    initial_obs: FloatArray | None = None  # (n, obs_dim)
 
     @classmethod
     def from_records(cls, records: Sequence[EpisodeRecord], dim: int) -> EpisodeBatch:
@@ -129,19 +159,19 @@ class BatchEnv(abc.ABC):
     action_space: gym.spaces.Box
 
     @abc.abstractmethod
-    def reset(self, idx: np.ndarray, contexts: np.ndarray) -> np.ndarray:
+    def reset(self, idx: IntArray, contexts: FloatArray) -> FloatArray:
         """Reset the envs ``idx`` to the given contexts; returns their observations."""
 
     @abc.abstractmethod
     def step(
-        self, actions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        self, actions: FloatArray
+    ) -> tuple[FloatArray, FloatArray, BoolArray, BoolArray, BoolArray]:
         """Advance all envs: (obs, reward, terminated, truncated, success), all batched."""
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release simulator resources."""
 
-    def rng_state(self) -> Any:
+    def rng_state(self) -> RNGState:
         """Optional: the state of the batch's own noise generator, for checkpoints.
 
         A checkpoint keeps it and a resume hands it to :meth:`set_rng_state`, so the env noise
@@ -152,8 +182,33 @@ class BatchEnv(abc.ABC):
         """
         return None
 
-    def set_rng_state(self, state: Any) -> None:  # noqa: B027 - optional hook
+    def set_rng_state(self, state: RNGState) -> None:  # noqa: B027 - optional hook
         """Optional: restore what :meth:`rng_state` returned."""
+
+
+class ContextualGymEnv(Protocol):
+    """What :class:`GymBatchEnv` uses of a gymnasium env: any ``gym.Env`` (or wrapper) with
+    array observations is one.
+
+    A Protocol rather than ``gym.Env``: gymnasium's Env is invariant in its observation and
+    action types, so no one parametrisation of it (short of Any) admits every such env.
+    """
+
+    @property
+    def observation_space(self) -> gym.spaces.Space[object]: ...
+
+    @property
+    def action_space(self) -> gym.spaces.Space[object]: ...
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, object] | None = None
+    ) -> tuple[npt.ArrayLike, Mapping[str, object]]: ...
+
+    def step(
+        self, action: FloatArray, /
+    ) -> tuple[npt.ArrayLike, SupportsFloat, bool, bool, Mapping[str, object]]: ...
+
+    def close(self) -> None: ...
 
 
 class GymBatchEnv(BatchEnv):
@@ -163,7 +218,7 @@ class GymBatchEnv(BatchEnv):
     as ``info["is_success"]``. Truncation at the horizon is left to the env (a ``TimeLimit``).
     """
 
-    def __init__(self, envs: Sequence[gym.Env], seed: int) -> None:
+    def __init__(self, envs: Sequence[ContextualGymEnv], seed: int) -> None:
         self.envs = list(envs)
         self.num_envs = len(self.envs)
         # The contract (class docstring) asks for Box spaces; gymnasium types them as Space.
@@ -172,8 +227,8 @@ class GymBatchEnv(BatchEnv):
         self._seeds = np.random.SeedSequence(seed).generate_state(self.num_envs)
         self._seeded = [False] * self.num_envs
 
-    def reset(self, idx: np.ndarray, contexts: np.ndarray) -> np.ndarray:
-        out = []
+    def reset(self, idx: IntArray, contexts: FloatArray) -> FloatArray:
+        out: list[npt.ArrayLike] = []
         for i, c in zip(idx, contexts, strict=True):
             seed = None if self._seeded[i] else int(self._seeds[i])
             self._seeded[i] = True
@@ -182,9 +237,13 @@ class GymBatchEnv(BatchEnv):
         return np.stack(out).astype(np.float32)
 
     def step(
-        self, actions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        obs, rew, term, trunc, succ = [], [], [], [], []
+        self, actions: FloatArray
+    ) -> tuple[FloatArray, FloatArray, BoolArray, BoolArray, BoolArray]:
+        obs: list[npt.ArrayLike] = []
+        rew: list[SupportsFloat] = []
+        term: list[bool] = []
+        trunc: list[bool] = []
+        succ: list[bool] = []
         for env, a in zip(self.envs, actions, strict=True):
             o, r, te, tr, info = env.step(a)
             obs.append(o)
@@ -219,7 +278,7 @@ class EvalProtocol:
     """
 
     episodes: int = 50
-    contexts: np.ndarray | None = None
+    contexts: FloatArray | None = None
     deterministic: bool = True
     primary: str = "discounted_return"
     mastery_threshold: float | None = None  # return above which a test task counts as mastered
@@ -252,7 +311,7 @@ class EnvPlugin(abc.ABC):
         self.params = params
 
     @classmethod
-    def from_params(cls, params: Mapping[str, Any] | PluginParams | None = None) -> EnvPlugin:
+    def from_params(cls, params: Mapping[str, object] | PluginParams | None = None) -> EnvPlugin:
         """The plugin built from ``params``, validated by its ``Params`` (None: the defaults)."""
         if not isinstance(params, PluginParams):
             params = cls.Params.model_validate(dict(params or {}))
@@ -278,7 +337,7 @@ class EnvPlugin(abc.ABC):
     def make_batch(self, n_envs: int, seed: int) -> BatchEnv:
         """Build ``n_envs`` environments stepped together."""
 
-    def make_env(self, render_mode: str | None = None) -> gym.Env:
+    def make_env(self, render_mode: str | None = None) -> gym.Env[FloatArray, FloatArray]:
         """One gymnasium env of this family, truncated at :attr:`horizon` (optional hook).
 
         It takes its context through ``reset(options={"context": c})``, observes what the
@@ -294,23 +353,24 @@ class EnvPlugin(abc.ABC):
     # n_epochs, WB-SPRL's delta), keyed by entry-point name; agent_defaults and
     # curriculum_defaults read them, and `sprl plugins check` checks them against the
     # installed plugins' Params.
-    agent_table: ClassVar[dict[str, dict[str, Any]]] = {}
-    curriculum_table: ClassVar[dict[str, dict[str, Any]]] = {}
+    # Values are whatever the plugin's Params accept (validated there, not here).
+    agent_table: ClassVar[dict[str, dict[str, object]]] = {}
+    curriculum_table: ClassVar[dict[str, dict[str, object]]] = {}
 
-    def agent_defaults(self, agent: str) -> dict[str, Any]:
+    def agent_defaults(self, agent: str) -> dict[str, object]:
         """The paper's hyperparameters of ``agent`` on this env (a copy; user settings override
         them)."""
         return copy.deepcopy(self.agent_table.get(agent, {}))
 
-    def curriculum_defaults(self, curriculum: str) -> dict[str, Any]:
+    def curriculum_defaults(self, curriculum: str) -> dict[str, object]:
         """The paper's hyperparameters of ``curriculum`` on this env (a copy, safe to edit)."""
         return copy.deepcopy(self.curriculum_table.get(curriculum, {}))
 
-    def render(self, path: str, contexts: np.ndarray | None = None, title: str = "") -> None:
+    def render(self, path: str, contexts: FloatArray | None = None, title: str = "") -> None:
         """Draw the env (and optionally a set of contexts over it) to a PNG at ``path``."""
         raise NotImplementedError(f"{type(self).__name__} cannot render")
 
-    def initial_observations(self, contexts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def initial_observations(self, contexts: FloatArray, rng: np.random.Generator) -> FloatArray:
         """Observations s0 for the given contexts (for critic estimators V(s0, c)).
 
         The default resets a fresh single env per context; envs with a closed form override.
@@ -357,7 +417,7 @@ class Agent(abc.ABC):
         return 8
 
     @classmethod
-    def validate_iteration(cls, params: Mapping[str, Any], n_step: int, n_envs: int) -> None:
+    def validate_iteration(cls, params: Mapping[str, object], n_step: int, n_envs: int) -> None:
         """Raise ``ValueError`` when ``params`` would not make one iteration of exactly
         ``n_step`` env steps on ``n_envs`` envs (e.g. an explicit rollout length that
         disagrees); resolution reports it before anything is written. The default accepts
@@ -365,15 +425,15 @@ class Agent(abc.ABC):
         return None
 
     @abc.abstractmethod
-    def __init__(self, params: PluginParams, env: Any, ctx: AgentContext) -> None: ...
+    def __init__(self, params: PluginParams, env: VecEnv, ctx: AgentContext) -> None: ...
 
     @abc.abstractmethod
-    def learn(self, n_steps: int, callback: Any = None) -> None: ...
+    def learn(self, n_steps: int, callback: MaybeCallback = None) -> None: ...
 
     @abc.abstractmethod
-    def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray: ...
+    def predict(self, obs: FloatArray, deterministic: bool = True) -> FloatArray: ...
 
-    def value(self, obs: np.ndarray) -> np.ndarray:
+    def value(self, obs: FloatArray) -> FloatArray:
         raise NotImplementedError(f"{type(self).__name__} has no critic V(s)")
 
     @abc.abstractmethod
@@ -388,7 +448,7 @@ class Agent(abc.ABC):
     def load(self, path: str) -> None:
         """Restore what :meth:`save` wrote into this agent."""
 
-    def set_logger(self, logger: Any) -> None:
+    def set_logger(self, logger: Logger) -> None:
         """Send the agent's own diagnostics (losses, ...) to ``logger``; optional.
 
         ``logger`` is a stable-baselines3 ``Logger`` (``record(key, value)``) that the loop
@@ -413,9 +473,9 @@ class CurriculumContext:
     initial: Callable[[str], Distribution]
     rng: np.random.Generator
     gamma: float
-    value_fn: Callable[[np.ndarray], np.ndarray] | None = None
-    policy_fn: Callable[[np.ndarray], np.ndarray] | None = None
-    initial_obs_fn: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None
+    value_fn: Callable[[FloatArray], FloatArray] | None = None
+    policy_fn: Callable[[FloatArray], FloatArray] | None = None
+    initial_obs_fn: Callable[[FloatArray, np.random.Generator], FloatArray] | None = None
     steps_per_iteration: int = 0
     # The env's episode length T: an episode of T steps was cut by the time limit (bootstrap
     # from V(s_T)), a shorter one terminated. None: unknown, every end counts as a termination.
@@ -431,9 +491,9 @@ class Snapshot:
     Written to ``snapshots/iter_XXXXX.npz`` in the same format ``sprl barycenter`` reads.
     """
 
-    particles: np.ndarray
-    weights: np.ndarray | None = None
-    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    particles: FloatArray
+    weights: FloatArray | None = None
+    extra: dict[str, FloatArray] = field(default_factory=dict)
 
 
 P = TypeVar("P", bound=PluginParams)
@@ -444,11 +504,12 @@ def _state_key(name: str) -> str:
     return name.lstrip("_")
 
 
-def _stored(value: Any) -> Any:
+def _stored(value: object) -> object:
     """What a checkpoint keeps of one state field: a copy, or the copied ``state_dict()`` of a
     field that has one (an estimator, a torch module or optimiser)."""
-    if callable(getattr(value, "state_dict", None)):
-        return copy.deepcopy(value.state_dict())
+    state_dict = getattr(value, "state_dict", None)
+    if callable(state_dict):
+        return copy.deepcopy(state_dict())
     return copy.deepcopy(value)
 
 
@@ -486,7 +547,7 @@ class Curriculum(abc.ABC, Generic[P]):
     # Contexts a snapshot draws where the distribution has no particles of its own.
     snapshot_samples: ClassVar[int] = SNAPSHOT_SAMPLES
 
-    def __init_subclass__(cls, **kwargs: Any) -> None:
+    def __init_subclass__(cls, **kwargs: object) -> None:
         super().__init_subclass__(**kwargs)
         declared = _params_argument(cls)
         if declared is None:
@@ -505,7 +566,7 @@ class Curriculum(abc.ABC, Generic[P]):
         self.rng = ctx.rng
 
     @abc.abstractmethod
-    def sample(self, n: int) -> np.ndarray:
+    def sample(self, n: int) -> FloatArray:
         """Draw ``n`` contexts, shape (n, d), inside the context bounds."""
 
     def observe(self, batch: EpisodeBatch) -> None:  # noqa: B027 - optional hook
@@ -513,12 +574,12 @@ class Curriculum(abc.ABC, Generic[P]):
 
     def observe_transitions(  # noqa: B027 - optional hook
         self,
-        obs: np.ndarray,
-        actions: np.ndarray,
-        rewards: np.ndarray,
-        next_obs: np.ndarray,
-        dones: np.ndarray,
-        contexts: np.ndarray,
+        obs: FloatArray,
+        actions: FloatArray,
+        rewards: FloatArray,
+        next_obs: FloatArray,
+        dones: BoolArray,
+        contexts: FloatArray,
     ) -> None:
         """See one vectorised step (only when ``needs_transitions``).
 
@@ -531,7 +592,7 @@ class Curriculum(abc.ABC, Generic[P]):
         """Every env slot was just reset without finishing its episode (the start of training
         and after a resume): forget per-slot state of episodes in flight."""
 
-    def update(self, batch: EpisodeBatch) -> dict[str, Any]:
+    def update(self, batch: EpisodeBatch) -> dict[str, object]:
         """Update p_k; returns what decided the update (logged to ``updates.jsonl``, and its
         scalar entries as the ``cur_*`` columns of ``metrics.csv``)."""
         return {}
@@ -565,14 +626,14 @@ class Curriculum(abc.ABC, Generic[P]):
                     names.append(name)
         return tuple(names)
 
-    def state_dict(self) -> dict[str, Any]:
+    def state_dict(self) -> dict[str, object]:
         """The RNG's state and a copy of every state field (see ``state_fields``)."""
-        state: dict[str, Any] = {"rng": self.rng.bit_generator.state}
+        state: dict[str, object] = {"rng": self.rng.bit_generator.state}
         for name in self.state_names():
             state[_state_key(name)] = _stored(getattr(self, name))
         return state
 
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+    def load_state_dict(self, state: Mapping[str, object]) -> None:
         """Restore what :meth:`state_dict` returned (copies: ``state`` stays the caller's)."""
         names = self.state_names()
         missing = [k for k in ("rng", *map(_state_key, names)) if k not in state]
@@ -581,7 +642,9 @@ class Curriculum(abc.ABC, Generic[P]):
                 f"{type(self).__name__} state lacks {', '.join(missing)} (a checkpoint of "
                 "another curriculum, or of a version that did not keep them)"
             )
-        self.rng.bit_generator.state = state["rng"]
+        rng_state = state["rng"]
+        assert isinstance(rng_state, Mapping)  # what state_dict stored: bit_generator.state
+        self.rng.bit_generator.state = rng_state
         for name in names:
             value = state[_state_key(name)]
             load = getattr(getattr(self, name, None), "load_state_dict", None)

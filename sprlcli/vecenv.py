@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
-from sprlcli.api import BatchEnv, EpisodeBatch, EpisodeRecord
+from sprlcli.api import BatchEnv, EpisodeBatch, EpisodeRecord, FloatArray
 from sprlcli.errors import TrainingDiverged
 
 ContextSource = Callable[[int], np.ndarray]
@@ -50,7 +50,8 @@ class CurriculumVecEnv(VecEnv):
         self._discount = np.ones(n)
         self._len = np.zeros(n, dtype=int)
         self._success = np.zeros(n, dtype=bool)
-        self._obs = np.zeros((n, *batch.observation_space.shape), dtype=np.float32)
+        # Typed as the batch's observations: step() stores whatever float dtype they come in.
+        self._obs: FloatArray = np.zeros((n, *batch.observation_space.shape), dtype=np.float32)
         self._initial_obs = self._obs.copy()
         self._actions: np.ndarray | None = None
         # Per step with finished episodes: (contexts, disc, ret, success, len, initial_obs).

@@ -18,7 +18,7 @@ most 3 * 0.1 = 0.3 (Euclidean).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any
@@ -29,7 +29,15 @@ import numpy as np
 from pydantic import Field
 
 from sprl_envs.frames import MazePainter, PaintedFrames
-from sprlcli.api import API_VERSION, BatchEnv, EnvPlugin, EvalProtocol, GymBatchEnv, PluginParams
+from sprlcli.api import (
+    API_VERSION,
+    BatchEnv,
+    EnvPlugin,
+    EvalProtocol,
+    GymBatchEnv,
+    PluginParams,
+    RNGState,
+)
 from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform
 
 CONTEXT_LOW = np.array([-3.0, -3.0])
@@ -326,7 +334,8 @@ class MazeBatchEnv(BatchEnv):
     def rng_state(self) -> list[Mapping[str, Any]]:
         return [r.bit_generator.state for r in self.rngs]
 
-    def set_rng_state(self, state: list[Mapping[str, Any]]) -> None:
+    def set_rng_state(self, state: RNGState) -> None:
+        assert isinstance(state, Sequence)  # what rng_state returned: one state per env
         for r, st in zip(self.rngs, state, strict=True):
             r.bit_generator.state = st
 

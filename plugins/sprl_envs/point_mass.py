@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from sprl_envs.frames import PaintedFrames, PointMassPainter
-from sprlcli.api import API_VERSION, BatchEnv, EnvPlugin, EvalProtocol, PluginParams
+from sprlcli.api import API_VERSION, BatchEnv, EnvPlugin, EvalProtocol, PluginParams, RNGState
 from sprlcli.contexts import Atoms, ContextSpace, Distribution, Gaussian, GaussianMixture, Uniform
 
 N_SUBSTEPS = 10
@@ -192,7 +192,8 @@ class PointMassBatch(BatchEnv):
     def rng_state(self) -> Mapping[str, Any]:
         return self.rng.bit_generator.state
 
-    def set_rng_state(self, state: dict) -> None:
+    def set_rng_state(self, state: RNGState) -> None:
+        assert isinstance(state, Mapping)  # what rng_state returned: one bit-generator state
         self.rng.bit_generator.state = state
 
     def step_with_noise(self, actions: np.ndarray, noise: np.ndarray):
