@@ -593,7 +593,7 @@ def render(
     params = cfgmod.validate_params(
         "envs", env, env_cls, raw.get("env", {}).get("params", {}), "--set"
     )
-    plugin = env_cls(env_cls.Params.model_validate(params))
+    plugin = env_cls.from_params(params)
     dim = plugin.context_space.dim
     pts = None
     if contexts is not None:
