@@ -49,13 +49,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-THREAD_VARS = (
-    "OMP_NUM_THREADS",
-    "MKL_NUM_THREADS",
-    "OPENBLAS_NUM_THREADS",
-    "NUMEXPR_NUM_THREADS",
-    "VECLIB_MAXIMUM_THREADS",
-)
+from sprlcli.threads import THREAD_VARS, single_threaded_process
+
 LOG_NAME = "log.txt"
 POLL_S = 1.0
 DONE = ("complete", "skipped")
@@ -124,25 +119,13 @@ def _redirect_to(log_path: Path) -> Iterator[None]:
         fh.close()
 
 
-def _single_threaded() -> None:
-    for var in THREAD_VARS:
-        os.environ[var] = "1"
-    import torch
-
-    torch.set_num_threads(1)
-    interop = getattr(torch, "set_interop_threads", None)  # absent from some builds
-    if interop is not None:
-        with contextlib.suppress(RuntimeError):  # only settable before any parallel work
-            interop(1)
-
-
 def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dict[str, Any]:
     """Run (or resume, or skip) one run; never raises for a failure of the run itself.
 
     ``stop()`` True before the run starts cancels it (nothing is touched); during the run it
     stops the run at its next iteration, checkpointed (status 'interrupted').
     """
-    _single_threaded()
+    single_threaded_process()
     from sprlcli import config as cfgmod
     from sprlcli.errors import Interrupted
     from sprlcli.progress import LineLog, budget_line

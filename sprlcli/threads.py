@@ -6,12 +6,43 @@ than the parallel work saves: on a busy 2-core machine (the agent, other runs) t
 pools made one G-SPRL update up to 10x and a GAN step up to 50x slower through
 oversubscription. The work runs on one thread and the settings are restored afterwards, since
 the agent in the same process keeps its own (``train.threads``).
+
+A launcher's worker process, one of several runs side by side, goes further: the whole process
+runs on one thread (:func:`single_threaded_process`), for good.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator
+
+# The environment variables that size the BLAS / OpenMP pools; they take effect only in a
+# process that has not loaded those libraries yet.
+THREAD_VARS = (
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+)
+
+
+def single_threaded_process() -> None:
+    """Put this whole process on one thread, without restoring anything (a worker process).
+
+    The pool variables are set before torch is imported here, so they size the pools of a
+    process that has not imported torch yet; torch's intra-op and inter-op threads follow.
+    """
+    for var in THREAD_VARS:
+        os.environ[var] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+    interop = getattr(torch, "set_interop_threads", None)  # absent from some builds
+    if interop is not None:
+        with contextlib.suppress(RuntimeError):  # only settable before any parallel work
+            interop(1)
 
 
 @contextlib.contextmanager
