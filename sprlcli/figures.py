@@ -123,7 +123,7 @@ def _style() -> Iterator[Any]:
 
 def _save(plt: Any, fig: Any, stem: Path) -> list[Path]:
     paths = []
-    for suffix, dpi in ((".png", 120), (".pdf", None)):  # None: matplotlib's default
+    for suffix, dpi in ((".png", 120), (".pdf", 150)):  # the PDF's dpi: its rasterized scatters
         path = stem.with_suffix(suffix)
         # The suffix: matplotlib picks the format by the file name's extension.
         with AtomicPath(path, suffix=suffix) as tmp:
@@ -341,6 +341,11 @@ def _is_concentrated(mu: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
     return bool(np.all(d.max(-1).min(-1) < 0.02))
 
 
+# A scatter of more points than this is drawn as an image inside the PDF (axes, labels and
+# text stay vectors): NP-SPRL's 2,500 weighted grid cells in five panels made a 1.6 MB PDF.
+RASTERIZE_ABOVE = 1000
+
+
 def _context_figure(
     plt: Any,
     data: list[tuple[int, np.ndarray, np.ndarray | None]],
@@ -364,6 +369,7 @@ def _context_figure(
                     alpha=0.9 if narrow else 0.3,
                     lw=2 if narrow else None,
                     zorder=1,
+                    rasterized=len(mu) > RASTERIZE_ABOVE,
                 )
             if w is not None and w.max() > 0:
                 keep = w > 1e-3 * w.max()
@@ -374,9 +380,18 @@ def _context_figure(
                     c=color,
                     alpha=0.5,
                     zorder=2,
+                    rasterized=int(keep.sum()) > RASTERIZE_ABOVE,
                 )
             else:
-                ax.scatter(p[:, 0], p[:, 1], s=5, c=color, alpha=0.5, zorder=2)
+                ax.scatter(
+                    p[:, 0],
+                    p[:, 1],
+                    s=5,
+                    c=color,
+                    alpha=0.5,
+                    zorder=2,
+                    rasterized=len(p) > RASTERIZE_ABOVE,
+                )
             ax.set_xlim(lo[0], hi[0])
             ax.set_ylim(lo[1], hi[1])
             if len(names) >= 2:

@@ -355,3 +355,24 @@ def test_curriculum_styles_are_fixed_and_named_as_in_the_paper():
     assert metric_label("eval_feasible_success_rate", ("feasible",)) == (
         "success rate on feasible contexts"
     )
+
+
+def test_context_figures_of_many_weighted_points_stay_small(tmp_path):
+    """NP-SPRL's 2,500 weighted grid cells in five panels once made a 1.6 MB PDF: scatters
+    of more than figures.RASTERIZE_ABOVE points are embedded as images, small ones stay vector."""
+    from sprlcli import figures
+
+    rng = np.random.default_rng(0)
+    big = [(i, rng.uniform(0, 1, (2500, 2)), rng.random(2500)) for i in range(5)]
+    small = [(i, rng.uniform(0, 1, (50, 2)), None) for i in range(5)]
+    sizes = {}
+    for name, data in (("big", big), ("small", small)):
+        with figures._style() as plt:
+            fig = figures._context_figure(plt, data, None, ("a", "b"), None, "C0")
+            figures._save(plt, fig, tmp_path / name)
+        sizes[name] = (tmp_path / f"{name}.pdf").stat().st_size
+        assert (tmp_path / f"{name}.png").stat().st_size > 1000
+    assert sizes["big"] < 700_000, sizes  # 2.2 MB as vector markers
+    pdf = (tmp_path / "small.pdf").read_bytes()
+    assert b"/Subtype /Image" not in pdf  # few points: drawn as vector markers
+    assert b"/Subtype /Image" in (tmp_path / "big.pdf").read_bytes()
