@@ -29,7 +29,7 @@ import yaml
 from sprlcli import config as cfgmod
 from sprlcli.config import RunConfig
 from sprlcli.errors import ConfigError
-from sprlcli.experiment import EXPERIMENT_FILE, ExperimentDir, Plan
+from sprlcli.experiment import EXPERIMENT_FILE, ExperimentDir, Plan, comparable
 from sprlcli.runs import RunDir, RunState
 from sprlcli.specs import ClaimSpec, Spec, check_spec
 
@@ -174,8 +174,9 @@ def spec_yaml(spec: Spec) -> str:
 
 
 def _same_config(run_path: Path, cfg: RunConfig) -> bool:
-    stored = RunDir(run_path).read_config()
-    return stored.model_dump(mode="json") == cfg.model_dump(mode="json")
+    """The "same experiment" check of ``sprl reproduce`` (loggers, which change no result,
+    are left out), so a run reused from a base folder is one the plan would have accepted."""
+    return comparable(RunDir(run_path).read_config()) == comparable(cfg)
 
 
 def _link(path: Path, target: Path) -> None:

@@ -100,7 +100,7 @@ def _first_difference(a: Any, b: Any, prefix: str = "") -> str:
     return f"{prefix.rstrip('.')}: {a!r} on disk, {b!r} in the spec"
 
 
-def _comparable(cfg: RunConfig) -> dict[str, Any]:
+def comparable(cfg: RunConfig) -> dict[str, Any]:
     """A run config as the "same experiment" check compares it.
 
     Where metrics are mirrored (``train.loggers``) changes no result, so it is left out: a
@@ -179,7 +179,7 @@ def plan(
         done = 0
         if state in (RunState.COMPLETE, RunState.RESUME):
             done = run_dir.iterations_done()
-            a, b = _comparable(run_dir.read_config()), _comparable(cfg)
+            a, b = comparable(run_dir.read_config()), comparable(cfg)
             if a != b:
                 raise ConfigError(
                     f"run {r.run_id} in {folder.path} was made with a different configuration "

@@ -93,3 +93,23 @@ def test_with_trains_only_the_new_curriculum_and_the_report_ranks_it(
         assert c["test"] == "welch" and c["status"] in ("pass", "fail")
         assert c["p_value"] is not None and c["n_a"] == c["n_b"] == 2
     assert (exp / "report.md").read_text().count("| rank |") == 1
+
+
+def test_a_base_run_is_reused_whatever_its_loggers(tmp_path):
+    """--base reuse compares configs as sprl reproduce's own plan does: mirroring metrics to
+    another logger changes no result, any other field does."""
+    import yaml
+
+    from sprlcli.benchmark import _same_config
+    from sprlcli.config import RunConfig
+
+    cfg = RunConfig.model_validate({"env": {"name": "point_mass"}})
+    run = tmp_path / "run"
+    run.mkdir()
+    stored = cfg.model_dump(mode="json")
+    stored["train"]["loggers"] = ["tensorboard"]
+    (run / "config.yaml").write_text(yaml.safe_dump(stored))
+    assert _same_config(run, cfg)
+    stored["train"]["iterations"] = cfg.train.iterations + 1
+    (run / "config.yaml").write_text(yaml.safe_dump(stored))
+    assert not _same_config(run, cfg)
