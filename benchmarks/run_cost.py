@@ -32,8 +32,9 @@ projection, as a decision about the spec rather than about sprl's overhead.
 ``--iterations N`` trains only N iterations (for development); the table then extrapolates
 each part to 200 iterations (per-iteration parts x 200 / N, start-up once) and says so.
 One-off costs inside an iteration are multiplied with it (POT's import at WB-SPRL's and
-CURROT's first update, about 1 s; the first agent saves), while costs that grow over a run
-(GoalGAN trains its GAN more often later) are missed: quote full-budget runs, not slices.
+CURROT's first update, about 1 s; the first agent saves), and costs that come in bursts are
+sampled coarsely (GoalGAN fits its GAN every ~9 iterations: 2 fits in a 20-iteration slice
+stand for 20, where a whole run makes ~23): quote full-budget runs, not slices.
 Each run's numbers are saved as ``DIR/<curriculum>.json`` (``--results``), so a long
 measurement can be split into several invocations (e.g. to keep a pause of other jobs
 short) and ``--report`` prints the table of everything saved. Runs from an older checkout
