@@ -25,7 +25,7 @@ import numpy as np
 from pydantic import Field
 from scipy.spatial.distance import cdist
 
-from sprlcli.api import CurriculumContext, EpisodeBatch, PluginParams
+from sprlcli.api import CurriculumContext, EpisodeBatch, FloatArray, PluginParams
 from sprlcli.contexts import ContextSpace
 from sprlcli.errors import ConfigError
 
@@ -154,8 +154,8 @@ class KernelEstimator(PerformanceEstimator):
             if params.bandwidth is None
             else np.full(space.dim, float(params.bandwidth))
         )
-        self.contexts = np.zeros((0, space.dim))
-        self.values = np.zeros(0)
+        self.contexts: FloatArray = np.zeros((0, space.dim))
+        self.values: FloatArray = np.zeros(0)
 
     def observe(self, batch: EpisodeBatch) -> None:
         if len(batch) == 0:

@@ -10,6 +10,7 @@ Layout::
       snapshots/iter_XXXXX.npz   the curriculum's distribution (particles, weights, extras)
       checkpoints/iter_XXXXX/    agent weights + loop state (curriculum, RNG, metrics rows)
       checkpoints/LATEST         name of the newest complete checkpoint
+      checkpoints/agent_store/   what the agent keeps across checkpoints (SAC: replay segments)
       final/model.zip            the final agent
       tensorboard/, wandb/       with train.loggers (sprlcli.loggers): mirrors of metrics.csv
       COMPLETE                   written last; a run with it is done
@@ -310,6 +311,11 @@ class RunDir:
         return self.path / "checkpoints"
 
     @property
+    def agent_store(self) -> Path:
+        """The agent's folder for state shared between checkpoints (``Agent.save``'s store)."""
+        return self.checkpoints / "agent_store"
+
+    @property
     def meta_path(self) -> Path:
         return self.path / "meta.json"
 
@@ -453,7 +459,7 @@ class RunDir:
         """
         for tmp in self.checkpoints.glob(".iter_*"):
             shutil.rmtree(tmp, ignore_errors=True)
-        for folder in (self.path, self.checkpoints, self.path / "snapshots"):
+        for folder in (self.path, self.checkpoints, self.agent_store, self.path / "snapshots"):
             for tmp in folder.glob(".*.tmp"):
                 tmp.unlink(missing_ok=True)
 

@@ -29,6 +29,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from sprlcli.api import API_VERSION, Agent, AgentContext, PluginParams
 from sprlcli.errors import TrainingDiverged, did_you_mean, excerpt
 
+from . import replay_store
+
 ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
     "tanh": torch.nn.Tanh,
     "relu": torch.nn.ReLU,
@@ -346,7 +348,7 @@ class SB3Agent(Agent):
         action, _ = self.model.predict(obs, deterministic=deterministic)
         return action
 
-    def save(self, path: str, include_buffers: bool = True) -> None:
+    def save(self, path: str, include_buffers: bool = True, store: str | None = None) -> None:
         self.model.save(path)
 
     def load(self, path: str) -> None:
@@ -417,7 +419,8 @@ class PPOAgent(SB3Agent):
 
 class SACAgent(SB3Agent):
     """SAC (Haarnoja et al., 2018). V(s) is estimated as min_k Q_k(s, pi(s)) with the
-    deterministic policy action. The replay buffer is checkpointed with the weights.
+    deterministic policy action. The replay buffer is checkpointed with the weights, in
+    segments: a checkpoint writes only those its iteration changed (:mod:`.replay_store`).
 
     SB3 counts ``train_freq`` in vectorised steps, so ``n_envs`` would change the replay ratio
     were ``gradient_steps`` not n_envs (below): SAC keeps the base default of 8 envs.
@@ -426,6 +429,10 @@ class SACAgent(SB3Agent):
     Params = SACParams
     algo = SAC
     model: SAC  # what algo builds and loads: actor, critics and the replay buffer's save/load
+
+    def __init__(self, params: SB3Params, env: Any, ctx: AgentContext) -> None:
+        super().__init__(params, env, ctx)
+        self._replay: replay_store.SegmentedReplayStore | None = None
 
     def constructor_kwargs(self, params: SB3Params, ctx: AgentContext) -> dict[str, Any]:
         kwargs = super().constructor_kwargs(params, ctx)
@@ -442,13 +449,33 @@ class SACAgent(SB3Agent):
             q = torch.cat(policy.critic(t, act), dim=1)
             return q.min(dim=1).values.cpu().numpy()
 
-    def save(self, path: str, include_buffers: bool = True) -> None:
+    def save(self, path: str, include_buffers: bool = True, store: str | None = None) -> None:
+        """The weights to ``path``; with ``include_buffers`` also the replay buffer: its changed
+        segments into ``store`` and a manifest to ``path + '.replay.json'``
+        (:mod:`.replay_store`), or, without a store, all of it pickled to ``path + '.replay.pkl'``.
+        """
         super().save(path)
-        if include_buffers:  # checkpoints need the buffer to resume; a final model does not
+        if not include_buffers:  # checkpoints need the buffer to resume; a final model does not
+            return
+        buffer = self.model.replay_buffer
+        if store is None or buffer is None or not replay_store.supports(buffer):
             self.model.save_replay_buffer(path + ".replay.pkl")
+            return
+        if self._replay is None or self._replay.store.resolve() != Path(store).resolve():
+            self._replay = replay_store.SegmentedReplayStore(Path(store))
+        self._replay.save(
+            buffer, Path(path + replay_store.MANIFEST_SUFFIX), self.model.num_timesteps
+        )
 
     def load(self, path: str) -> None:
         super().load(path)
+        self._replay = None
+        manifest = Path(path + replay_store.MANIFEST_SUFFIX)
         buffer = path + ".replay.pkl"
-        if os.path.exists(buffer):
+        if manifest.exists():
+            assert self.model.replay_buffer is not None  # SAC.load builds it
+            store = replay_store.SegmentedReplayStore(manifest.parent)
+            store.load(self.model.replay_buffer, manifest, self.model.num_timesteps)
+            self._replay = store
+        elif os.path.exists(buffer):
             self.model.load_replay_buffer(buffer)
