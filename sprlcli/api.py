@@ -35,6 +35,7 @@ from typing import (
     ClassVar,
     Generic,
     Protocol,
+    Self,
     SupportsFloat,
     TypeAlias,
     TypeVar,
@@ -427,6 +428,16 @@ class Agent(abc.ABC):
     @abc.abstractmethod
     def __init__(self, params: PluginParams, env: VecEnv, ctx: AgentContext) -> None: ...
 
+    @classmethod
+    def from_params(
+        cls, params: Mapping[str, object] | PluginParams | None, env: VecEnv, ctx: AgentContext
+    ) -> Self:
+        """The agent built from ``params``, validated by its ``Params`` (None: the defaults),
+        on the loop's ``env``."""
+        if not isinstance(params, PluginParams):
+            params = cls.Params.model_validate(dict(params or {}))
+        return cls(params, env, ctx)
+
     @abc.abstractmethod
     def learn(self, n_steps: int, callback: MaybeCallback = None) -> None: ...
 
@@ -571,6 +582,16 @@ class Curriculum(abc.ABC, Generic[P]):
         self.params = params
         self.ctx = ctx
         self.rng = ctx.rng
+
+    @classmethod
+    def from_params(
+        cls, params: Mapping[str, object] | PluginParams | None, ctx: CurriculumContext
+    ) -> Self:
+        """The curriculum built from ``params``, validated by its ``Params`` (None: the
+        defaults), on ``ctx``."""
+        if not isinstance(params, PluginParams):
+            params = cls.Params.model_validate(dict(params or {}))
+        return cls(params, ctx)  # type: ignore[arg-type]  # Params is P (__init_subclass__)
 
     @abc.abstractmethod
     def sample(self, n: int) -> FloatArray:

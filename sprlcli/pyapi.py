@@ -335,4 +335,4 @@ def make_curriculum(
     valid = cfgmod.validate_params(
         "curricula", name, cls, merged, f"sprl.make_curriculum('{name}')"
     )
-    return cls(cls.Params.model_validate(valid), ctx)
+    return cls.from_params(valid, ctx)

@@ -126,7 +126,7 @@ class Session:
             steps_per_iteration=n_step,
             horizon=env.horizon,
         )
-        curriculum = cur_cls(cur_cls.Params.model_validate(cfg.curriculum.params), ctx)
+        curriculum = cur_cls.from_params(cfg.curriculum.params, ctx)
         space = env.context_space
 
         def source(n: int) -> np.ndarray:
@@ -292,7 +292,7 @@ def _build_agent(
     is reported (exit 3) with nothing written.
     """
     try:
-        return agent_cls(agent_cls.Params.model_validate(cfg.agent.params), vec, ctx)
+        return agent_cls.from_params(cfg.agent.params, vec, ctx)
     except (ValueError, AssertionError, MemoryError) as exc:
         why = excerpt(str(exc), 300) or type(exc).__name__
         if isinstance(exc, MemoryError):

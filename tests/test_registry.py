@@ -185,3 +185,29 @@ def test_cli_plugins_check_exit_codes(sprl):
     unknown = sprl("plugins", "check", "no_such_plugin")
     assert unknown.returncode == 4
     assert "Traceback" not in unknown.stderr
+
+
+def test_from_params_validates_a_mapping_and_takes_a_params_instance():
+    """Every plugin kind is built through from_params, from a mapping, None or a Params."""
+    import numpy as np
+    from pydantic import ValidationError
+
+    from sprlcli.api import Agent, AgentContext, CurriculumContext
+    from sprlcli.testing import SPACE, SyntheticBatch
+    from sprlcli.vecenv import CurriculumVecEnv
+
+    curriculum = registry.load("curricula", "alp_gmm")
+    rng = np.random.default_rng(0)
+    ctx = CurriculumContext(space=SPACE, target=None, initial=None, rng=rng, gamma=0.9)
+    built = curriculum.from_params({"p_rand": 0.5}, ctx)
+    assert isinstance(built, curriculum) and built.params.p_rand == 0.5
+    assert curriculum.from_params(None, ctx).params == curriculum.Params()
+    assert curriculum.from_params(built.params, ctx).params is built.params
+    with pytest.raises(ValidationError, match="p_rand"):
+        curriculum.from_params({"p_rand": 2.0}, ctx)
+
+    agent: type[Agent] = registry.load("agents", "ppo")
+    vec = CurriculumVecEnv(SyntheticBatch(2), lambda k: SPACE.uniform(k, ctx.rng), 0.9, 10)
+    actx = AgentContext(seed=0, gamma=0.9, steps_per_iteration=64, n_envs=2)
+    ppo = agent.from_params({"n_epochs": 2}, vec, actx)
+    assert isinstance(ppo, agent) and ppo.model.n_epochs == 2
