@@ -448,23 +448,28 @@ class Agent(abc.ABC):
         raise NotImplementedError(f"{type(self).__name__} has no critic V(s)")
 
     @abc.abstractmethod
-    def save(self, path: str, include_buffers: bool = True, store: str | None = None) -> None:
+    def save(self, path: str, include_buffers: bool = True) -> None:
         """Write the agent (weights and optimiser state) to ``path`` (a file).
 
         ``include_buffers=False`` (the final model) may leave out what only resuming needs,
         such as a replay buffer.
-
-        ``store`` (optional; the loop passes it only to a ``save`` that takes it) is a folder
-        of the run that outlives single checkpoints, the agent's own: large state that
-        changes little between checkpoints (SAC's replay buffer) can live there in pieces that
-        ``path``'s files name, so that a checkpoint writes only what changed. :meth:`load`
-        must find them from ``path`` alone (a path relative to it), files that a kept
-        checkpoint names must not change, and the run keeps its last two checkpoints.
         """
 
     @abc.abstractmethod
     def load(self, path: str) -> None:
         """Restore what :meth:`save` wrote into this agent."""
+
+    def set_checkpoint_store(self, store: str) -> None:
+        """Optional: a folder of the run that outlives single checkpoints, the agent's own.
+
+        The loop calls it before the first checkpoint. Large state that changes little between
+        checkpoints (SAC's replay buffer) can live there in pieces that a checkpoint's files
+        name, so that :meth:`save` with buffers writes only what changed. :meth:`load` must
+        find them from its ``path`` alone (by a path relative to it), files that a kept
+        checkpoint names must not change, and the run keeps its last two checkpoints, each a
+        folder beside the others. The default ignores it.
+        """
+        return None
 
     def set_logger(self, logger: Logger) -> None:
         """Send the agent's own diagnostics (losses, ...) to ``logger``; optional.

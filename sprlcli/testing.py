@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import inspect
 import pickle
 import shutil
 import tempfile
@@ -1009,8 +1008,8 @@ def check_agent(
     envs, and ``validate_iteration`` accepts ``params`` for an iteration of ``n_envs`` x k
     steps; ``predict`` gives one finite action per observation; ``value``, when provided, one
     finite value per observation; ``save`` then ``load`` into an agent built with another seed
-    gives the same predictions and values, and the loaded agent can learn on; a ``save`` that
-    takes a ``store`` is checked the same way, through a run folder that is then moved.
+    gives the same predictions and values, and the loaded agent can learn on; so does a
+    checkpoint saved after ``set_checkpoint_store``, loaded from a run folder that was moved.
     """
     from sprlcli.vecenv import CurriculumVecEnv
 
@@ -1085,24 +1084,23 @@ def check_agent(
             )
         if learn_steps:
             other.learn(learn_steps)  # the resume path: learning continues after load
-        if "store" in inspect.signature(agent.save).parameters:
-            # A checkpoint's save with the run's store, moved as a run folder is moved: load
-            # must find the store from the path alone.
-            ckpt = Path(tmp) / "run" / "checkpoints" / "iter_00001"
-            ckpt.mkdir(parents=True)
-            store = ckpt.parent / "agent_store"
-            agent.save(str(ckpt / "agent.zip"), include_buffers=True, store=str(store))
-            moved = Path(tmp) / "moved"
-            shutil.move(str(Path(tmp) / "run"), moved)
-            third = build(seed + 2)
-            third.load(str(moved / "checkpoints" / "iter_00001" / "agent.zip"))
-            actions3, _ = outputs(third)
-            _require(
-                bool(np.allclose(actions, actions3, rtol=1e-6, atol=1e-7)),
-                plugin,
-                "save / load",
-                "a fresh agent that loaded save(..., store=...) from a moved run folder "
-                "predicts other actions",
-            )
-            if learn_steps:
-                third.learn(learn_steps)
+        # A checkpoint as the loop writes it (with the run's checkpoint store), then the run
+        # folder moved: load must find everything from the path alone.
+        ckpt = Path(tmp) / "run" / "checkpoints" / "iter_00001"
+        ckpt.mkdir(parents=True)
+        agent.set_checkpoint_store(str(ckpt.parent / "agent_store"))
+        agent.save(str(ckpt / "agent.zip"), include_buffers=True)
+        moved = Path(tmp) / "moved"
+        shutil.move(str(Path(tmp) / "run"), moved)
+        third = build(seed + 2)
+        third.load(str(moved / "checkpoints" / "iter_00001" / "agent.zip"))
+        actions3, _ = outputs(third)
+        _require(
+            bool(np.allclose(actions, actions3, rtol=1e-6, atol=1e-7)),
+            plugin,
+            "save / load",
+            "a fresh agent that loaded a checkpoint saved with set_checkpoint_store() from a "
+            "moved run folder predicts other actions",
+        )
+        if learn_steps:
+            third.learn(learn_steps)

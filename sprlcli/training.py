@@ -15,7 +15,6 @@ evaluation streams, so adding an evaluation never changes what is trained.
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from collections.abc import Callable
@@ -325,18 +324,6 @@ class _StepCallback(BaseCallback):
         return True
 
 
-def checkpoint_saver(agent: Any, store: Path) -> Callable[[str], None]:
-    """``agent.save`` for a checkpoint: with buffers, and with the run's agent ``store`` when
-    the agent's ``save`` takes one (a third-party agent written before it existed need not)."""
-    try:
-        takes_store = "store" in inspect.signature(agent.save).parameters
-    except (TypeError, ValueError):  # a builtin or C-level save has no signature to read
-        takes_store = False
-    if takes_store:
-        return lambda path: agent.save(path, include_buffers=True, store=str(store))
-    return lambda path: agent.save(path, include_buffers=True)
-
-
 def _timed_save(save: Callable[[str], None], row: dict[str, Any]) -> Callable[[str], None]:
     """``save`` that records its duration as ``row["checkpoint_s"]``.
 
@@ -383,6 +370,7 @@ def train(
     t = cfg.train
     if resume:
         session.restore(run)
+    session.agent.set_checkpoint_store(str(run.agent_store))
     if session.iteration > 0:
         # The checkpoint is the truth: a kill between writing it and the metrics files leaves
         # them a row short, and a resume that has nothing left to train must still repair them.
@@ -417,9 +405,7 @@ def train(
             if last or stopping or session.iteration % t.checkpoint_every == 0:
                 emit("phase", {"phase": PHASE_CHECKPOINT})
                 run.save_checkpoint(
-                    session.iteration,
-                    session.state(),
-                    _timed_save(checkpoint_saver(session.agent, run.agent_store), row),
+                    session.iteration, session.state(), _timed_save(session.agent.save, row)
                 )
                 run.write_metrics(session.rows)
                 run.write_updates(session.updates)

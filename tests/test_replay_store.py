@@ -4,6 +4,7 @@ every kept checkpoint loads back exactly, and a resumed SAC run is the uninterru
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -98,26 +99,118 @@ def test_a_checkpoint_writes_only_the_changed_segments_and_loads_back_exactly(
     assert manifest["store"] == "../store" and manifest["pos"] == 150
 
 
-def test_files_no_recent_checkpoint_names_are_deleted_and_kept_ones_stay_valid(
+def save_as_a_run_does(store, buffer, root, i, steps):
+    """Checkpoint ``i`` into ``root/iter_i``, then drop all but the newest two (as RunDir)."""
+    ckpt = root / f"iter_{i:05d}"
+    ckpt.mkdir()
+    store.save(buffer, ckpt / "agent.zip.replay.json", steps)
+    for old in sorted(root.glob("iter_*"))[:-2]:
+        shutil.rmtree(old)
+    return ckpt / "agent.zip.replay.json"
+
+
+def test_files_no_kept_checkpoint_names_are_deleted_and_kept_ones_stay_valid(
     tmp_path, small_segments
 ):
-    buffer = plain(200)  # 100 rows
+    buffer = plain(200)  # 100 rows, segments of 10
     rng = np.random.default_rng(1)
-    store = SegmentedReplayStore(tmp_path / "store")
-    steps, manifests = 0, []
+    root = tmp_path / "checkpoints"
+    root.mkdir()
+    store = SegmentedReplayStore(root / "agent_store")
+    steps, named = 0, []
     for i in range(6):
         fill(buffer, 30, rng)
         steps += 60
-        ckpt = tmp_path / f"iter_{i}"
-        ckpt.mkdir()
-        manifests.append(ckpt / "agent.zip.replay.json")
-        store.save(buffer, manifests[-1], steps)
-    named = [set(json.loads(m.read_text())["segments"]) for m in manifests]
-    on_disk = {p.name for p in (tmp_path / "store").glob("*.npz")}
-    # the newest three manifests' files (the run's two checkpoints and the one before them)
+        manifest = save_as_a_run_does(store, buffer, root, i, steps)
+        named.append(set(json.loads(manifest.read_text())["segments"]))
+        kept = sorted(root.glob("iter_*/agent.zip.replay.json"))
+        for m in kept:  # each kept checkpoint loads
+            SegmentedReplayStore(tmp_path).load(plain(200), m, 0)
+        fresh = plain(200)
+        SegmentedReplayStore(tmp_path).load(fresh, kept[-1], 0)
+        assert_same(buffer, fresh)  # and the newest is the buffer
+    on_disk = {p.name for p in (root / "agent_store").glob("*.npz")}
+    # the files of the last three saves: the two kept checkpoints and the one dropped last
     assert on_disk == named[-1] | named[-2] | named[-3]
-    for m in manifests[-3:]:  # each of them still loads
-        SegmentedReplayStore(tmp_path).load(plain(200), m, 0)
+    assert on_disk != set().union(*named)  # older ones were deleted
+
+
+def test_a_leftover_newer_checkpoint_keeps_its_segments(tmp_path, small_segments):
+    """A kill after a checkpoint was renamed into place but before LATEST named it: resume
+    loads the older one, and the newer one stays whole until the run drops it."""
+    buffer = plain(200)
+    rng = np.random.default_rng(4)
+    root = tmp_path / "checkpoints"
+    root.mkdir()
+    writer = SegmentedReplayStore(root / "agent_store")
+    for i in range(3):
+        fill(buffer, 30, rng)
+        save_as_a_run_does(writer, buffer, root, i, (i + 1) * 60)
+    # LATEST said iter 1: resume from it, and save on (iter 3, 4) while iter 2 is still there
+    resumed = plain(200)
+    reader = SegmentedReplayStore(root / "agent_store")
+    reader.load(resumed, root / "iter_00001" / "agent.zip.replay.json", 120)
+    leftover = root / "iter_00002" / "agent.zip.replay.json"
+    for i in (3, 4):
+        fill(resumed, 30, rng)
+        ckpt = root / f"iter_{i:05d}"
+        ckpt.mkdir()
+        reader.save(resumed, ckpt / "agent.zip.replay.json", 120 + (i - 2) * 60)
+        SegmentedReplayStore(tmp_path).load(plain(200), leftover, 0)  # still whole
+
+
+def test_a_run_reached_through_a_symlink_resumes_again_and_again(tmp_path, small_segments):
+    real = tmp_path / "scratch" / "user" / "deep"
+    real.mkdir(parents=True)
+    (tmp_path / "runs").symlink_to(real)
+    root = tmp_path / "runs" / "run" / "checkpoints"
+    root.mkdir(parents=True)
+    buffer = plain(200)
+    rng = np.random.default_rng(5)
+    store = SegmentedReplayStore(root / "agent_store")
+    fill(buffer, 30, rng)
+    manifest = save_as_a_run_does(store, buffer, root, 0, 60)
+    for i in (1, 2, 3):  # resume, save, resume again: every time through the link
+        agent_buffer = plain(200)
+        store = SegmentedReplayStore(root / "agent_store")
+        store.load(agent_buffer, manifest, i * 60)
+        fill(agent_buffer, 30, rng)
+        manifest = save_as_a_run_does(store, agent_buffer, root, i, (i + 1) * 60)
+        assert json.loads(manifest.read_text())["store"] == "../agent_store"
+    SegmentedReplayStore(tmp_path).load(plain(200), manifest, 0)
+
+
+def test_another_segment_size_after_a_resume_rewrites_every_segment(tmp_path, monkeypatch):
+    """A later sprl with another SEGMENT_BYTES must not mix the old files into its layout."""
+    buffer = plain(1000)  # 500 rows
+    rng = np.random.default_rng(6)
+    monkeypatch.setattr(replay_store, "SEGMENT_BYTES", 50 * row_bytes(buffer))  # 10 segments
+    fill(buffer, 120, rng)
+    (tmp_path / "a").mkdir()
+    SegmentedReplayStore(tmp_path / "store").save(buffer, tmp_path / "a" / "m.json", 240)
+    monkeypatch.setattr(replay_store, "SEGMENT_BYTES", 55 * row_bytes(buffer))  # 10 too
+    store = SegmentedReplayStore(tmp_path)
+    store.load(buffer, tmp_path / "a" / "m.json", 240)
+    fill(buffer, 10, rng)
+    (tmp_path / "b").mkdir()
+    store.save(buffer, tmp_path / "b" / "m.json", 260)
+    fresh = plain(1000)
+    SegmentedReplayStore(tmp_path).load(fresh, tmp_path / "b" / "m.json", 0)
+    assert_same(buffer, fresh)
+
+
+def test_a_one_env_agent_loads_a_checkpoint_of_several_envs(tmp_path, small_segments):
+    """sprl watch and sprl evaluate build the agent on one env: the buffer keeps its layout."""
+    buffer = plain(200, n_envs=2)
+    fill(buffer, 30, np.random.default_rng(7))
+    (tmp_path / "a").mkdir()
+    SegmentedReplayStore(tmp_path / "store").save(buffer, tmp_path / "a" / "m.json", 60)
+    loaded = SegmentedReplayStore(tmp_path).load(plain(200, n_envs=1), tmp_path / "a" / "m.json", 0)
+    assert loaded.n_envs == 2
+    assert_same(buffer, loaded)
+    other = ReplayBuffer(200, spaces.Box(-1, 1, (3,), np.float32), ACT, device="cpu")
+    with pytest.raises(ValueError, match="other transitions"):
+        SegmentedReplayStore(tmp_path).load(other, tmp_path / "a" / "m.json", 0)
 
 
 def test_the_first_save_after_a_load_deletes_nothing(tmp_path, small_segments):
@@ -145,8 +238,9 @@ def test_a_missing_segment_or_another_buffer_is_named(tmp_path, small_segments):
     fill(buffer, 10, np.random.default_rng(3))
     store = SegmentedReplayStore(tmp_path / "store")
     store.save(buffer, tmp_path / "m.json", 20)
-    with pytest.raises(ValueError, match="another env, n_envs or buffer_size"):
-        SegmentedReplayStore(tmp_path).load(plain(400), tmp_path / "m.json", 20)
+    with pytest.raises(ValueError, match="other transitions"):
+        other = ReplayBuffer(200, spaces.Box(-1, 1, (3,), np.float32), ACT, device="cpu")
+        SegmentedReplayStore(tmp_path).load(other, tmp_path / "m.json", 20)
     victim = sorted((tmp_path / "store").glob("*.npz"))[0]
     victim.unlink()
     with pytest.raises(ValueError, match=f"{victim.name}.*is missing"):
@@ -211,3 +305,8 @@ def test_a_sac_run_checkpoints_its_buffer_in_the_store_and_resumes_it_exactly(
     assert run.load_state(run.latest_checkpoint())["iteration"] == 5
     again = Session.build(more)
     assert again.restore(run) and again.agent.model.num_timesteps == 1000
+
+    from sprlcli.watch import load_policy
+
+    policy = load_policy(run.path, 4)  # a one-env agent on a checkpoint of two envs
+    assert policy is not None

@@ -10,8 +10,8 @@ are cut into segments of ``segment_rows`` rows, each kept as one ``.npz`` file i
 folder that outlives single checkpoints. A checkpoint writes the segments that its iteration
 touched, under new names, and a small JSON manifest next to the agent file naming the file of
 every segment, ``pos`` and ``full``. Files are never rewritten in place, so each manifest's
-files stay valid while it is kept; files that none of the last ``KEEP_MANIFESTS`` manifests
-names are deleted.
+files stay valid while it is kept; a save deletes the files that no manifest beside its own
+(the run's other checkpoints) and none of the last ``KEEP_MANIFESTS`` it wrote names.
 
 What changed is found from SB3's counters: every env step adds one row (also SAC's random
 warm-up), so ``(num_timesteps - saved) // n_envs`` rows were written from the saved ``pos`` on;
@@ -25,6 +25,7 @@ keeps per-episode bookkeeping outside its arrays) are pickled whole by the calle
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import secrets
@@ -85,14 +86,27 @@ def changed_segments(
 
 
 @dataclass
+class _Saved:
+    """What the last save or load left in the store: where new rows start."""
+
+    num_timesteps: int
+    pos: int
+    seg_rows: int
+    files: list[str]
+
+
+@dataclass
 class SegmentedReplayStore:
-    """Writes and reads one agent's replay-buffer segments in ``store`` (a folder)."""
+    """Writes and reads one agent's replay-buffer segments in ``store`` (a folder).
+
+    A save keeps every file that a manifest in a sibling folder of its own manifest names (the
+    run's other checkpoints, ``checkpoints/iter_*/``), and those of the last
+    ``KEEP_MANIFESTS`` manifests it wrote or read; it deletes the store's other segments.
+    """
 
     store: Path
-    # The last saved or loaded state: (num_timesteps, pos, segment files).
-    _saved: tuple[int, int, list[str]] | None = None
+    _saved: _Saved | None = None
     _recent: deque[set[str]] = field(default_factory=lambda: deque(maxlen=KEEP_MANIFESTS - 1))
-    _collect: bool = True  # whether a save may delete the files no recent manifest names
 
     def save(
         self, buffer: ReplayBuffer | DictReplayBuffer, manifest: Path, num_timesteps: int
@@ -103,14 +117,14 @@ class SegmentedReplayStore:
         seg_rows = segment_rows(arrays)
         n_segments = -(-n_rows // seg_rows)
         changed: set[int] | None = None
-        files: list[str] = []
-        if self._saved is not None and len(self._saved[2]) == n_segments:
-            saved_ts, saved_pos, files = self._saved[0], self._saved[1], list(self._saved[2])
-            rows_added = (num_timesteps - saved_ts) // buffer.n_envs
-            changed = changed_segments(saved_pos, rows_added, buffer.pos, n_rows, seg_rows)
+        files: list[str] = [""] * n_segments
+        last = self._saved
+        if last is not None and (last.seg_rows, len(last.files)) == (seg_rows, n_segments):
+            files = list(last.files)
+            rows_added = (num_timesteps - last.num_timesteps) // buffer.n_envs
+            changed = changed_segments(last.pos, rows_added, buffer.pos, n_rows, seg_rows)
         if changed is None:
             changed = set(range(n_segments))
-            files = [""] * n_segments
         self.store.mkdir(parents=True, exist_ok=True)
         token = secrets.token_hex(4)
         for k in sorted(changed):
@@ -120,7 +134,8 @@ class SegmentedReplayStore:
             files[k] = name
         record = {
             "format": FORMAT,
-            "store": os.path.relpath(self.store, manifest.parent),
+            # Both resolved: a run reached through a symlink must find its store again.
+            "store": os.path.relpath(self.store.resolve(), manifest.parent.resolve()),
             "buffer_size": n_rows,
             "segment_rows": seg_rows,
             "pos": int(buffer.pos),
@@ -131,36 +146,45 @@ class SegmentedReplayStore:
         tmp = manifest.with_name(f".{manifest.name}.tmp")
         tmp.write_text(json.dumps(record))
         os.replace(tmp, manifest)
-        if self._collect:
-            keep = set(files).union(*self._recent)
-            for path in self.store.glob("seg*.npz"):
-                if path.name not in keep:
-                    path.unlink(missing_ok=True)
-        self._collect = True
-        self._remember(num_timesteps, int(buffer.pos), files)
+        keep = set(files).union(*self._recent)
+        for sibling in manifest.parent.parent.glob(f"*/{manifest.name}"):
+            keep.update(_named_segments(sibling))
+        for path in self.store.glob("seg*.npz"):
+            if path.name not in keep:
+                path.unlink(missing_ok=True)
+        self._remember(_Saved(num_timesteps, int(buffer.pos), seg_rows, files))
 
-    def _remember(self, num_timesteps: int, pos: int, files: list[str]) -> None:
-        self._recent.append(set(files))
-        self._saved = (num_timesteps, pos, files)
+    def _remember(self, saved: _Saved) -> None:
+        self._recent.append(set(saved.files))
+        self._saved = saved
 
     def load(
         self, buffer: ReplayBuffer | DictReplayBuffer, manifest: Path, num_timesteps: int
-    ) -> None:
-        """Fill ``buffer`` (built by SB3 for the same spaces) from ``manifest``'s segments.
+    ) -> ReplayBuffer | DictReplayBuffer:
+        """The buffer of ``manifest``: ``buffer`` (built by SB3 for the same spaces) filled
+        from its segments.
 
-        Raises ``ValueError`` naming the file when a segment is missing or does not fit.
+        A manifest of the same transitions in another layout (``n_envs``, ``buffer_size``:
+        ``sprl watch`` and ``sprl evaluate`` build a one-env agent) fills a copy of ``buffer``
+        in the saved layout instead, as SB3's ``load_replay_buffer`` would replace it. Raises
+        ``ValueError`` naming the file when a segment is missing or the transitions differ.
         """
         record = json.loads(manifest.read_text())
         if record.get("format") != FORMAT:
             raise ValueError(f"{manifest} has replay-store format {record.get('format')!r}")
         arrays = buffer_arrays(buffer)
-        expected = {k: [str(a.dtype), list(a.shape)] for k, a in arrays.items()}
-        if record["arrays"] != expected:
-            raise ValueError(
-                f"{manifest} describes replay arrays {record['arrays']}, but this agent's "
-                f"buffer has {expected} (another env, n_envs or buffer_size)"
-            )
-        self.store = (manifest.parent / record["store"]).resolve()
+        saved = {k: (dtype, tuple(shape)) for k, (dtype, shape) in record["arrays"].items()}
+        ours = {k: (str(a.dtype), a.shape) for k, a in arrays.items()}
+        if saved != ours:
+            per_transition = {k: (d, sh[2:]) for k, (d, sh) in saved.items()}
+            if per_transition != {k: (d, sh[2:]) for k, (d, sh) in ours.items()}:
+                raise ValueError(
+                    f"{manifest} describes replay arrays {record['arrays']}, but this agent's "
+                    f"buffer holds other transitions: {ours} (another env?)"
+                )
+            buffer = _relaid(buffer, saved)
+            arrays = buffer_arrays(buffer)
+        self.store = (manifest.parent.resolve() / record["store"]).resolve()
         seg_rows = int(record["segment_rows"])
         for k, name in enumerate(record["segments"]):
             path = self.store / name
@@ -173,10 +197,33 @@ class SegmentedReplayStore:
         buffer.pos = int(record["pos"])
         buffer.full = bool(record["full"])
         self._recent.clear()
-        # The older checkpoint that the run keeps names files this agent never saw: the first
-        # save after a load deletes nothing, and the next deletes them once the run dropped it.
-        self._collect = False
-        self._remember(num_timesteps, buffer.pos, list(record["segments"]))
+        self._remember(_Saved(num_timesteps, buffer.pos, seg_rows, list(record["segments"])))
+        return buffer
+
+
+def _relaid(
+    buffer: ReplayBuffer | DictReplayBuffer, layout: Mapping[str, tuple[str, tuple[int, ...]]]
+) -> ReplayBuffer | DictReplayBuffer:
+    """A shallow copy of ``buffer`` with zeroed arrays of ``layout``'s shapes."""
+    new = copy.copy(buffer)
+    for name, (dtype, shape) in layout.items():
+        attr, _, key = name.partition(".")
+        array = np.zeros(shape, dtype=dtype)
+        if key:
+            setattr(new, attr, {**getattr(new, attr), key: array})
+        else:
+            setattr(new, attr, array)
+    rows, n_envs = next(iter(layout.values()))[1][:2]
+    new.buffer_size, new.n_envs = rows, n_envs
+    return new
+
+
+def _named_segments(manifest: Path) -> list[str]:
+    """The segment files a manifest names (none if it cannot be read: a kill mid-write)."""
+    try:
+        return list(json.loads(manifest.read_text())["segments"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
 
 
 def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:

@@ -348,7 +348,7 @@ class SB3Agent(Agent):
         action, _ = self.model.predict(obs, deterministic=deterministic)
         return action
 
-    def save(self, path: str, include_buffers: bool = True, store: str | None = None) -> None:
+    def save(self, path: str, include_buffers: bool = True) -> None:
         self.model.save(path)
 
     def load(self, path: str) -> None:
@@ -432,6 +432,7 @@ class SACAgent(SB3Agent):
 
     def __init__(self, params: SB3Params, env: Any, ctx: AgentContext) -> None:
         super().__init__(params, env, ctx)
+        self._store_dir: Path | None = None  # set by the loop: checkpoints/agent_store
         self._replay: replay_store.SegmentedReplayStore | None = None
 
     def constructor_kwargs(self, params: SB3Params, ctx: AgentContext) -> dict[str, Any]:
@@ -449,20 +450,24 @@ class SACAgent(SB3Agent):
             q = torch.cat(policy.critic(t, act), dim=1)
             return q.min(dim=1).values.cpu().numpy()
 
-    def save(self, path: str, include_buffers: bool = True, store: str | None = None) -> None:
+    def set_checkpoint_store(self, store: str) -> None:
+        self._store_dir = Path(store)
+
+    def save(self, path: str, include_buffers: bool = True) -> None:
         """The weights to ``path``; with ``include_buffers`` also the replay buffer: its changed
-        segments into ``store`` and a manifest to ``path + '.replay.json'``
+        segments into the checkpoint store and a manifest to ``path + '.replay.json'``
         (:mod:`.replay_store`), or, without a store, all of it pickled to ``path + '.replay.pkl'``.
         """
         super().save(path)
         if not include_buffers:  # checkpoints need the buffer to resume; a final model does not
             return
         buffer = self.model.replay_buffer
-        if store is None or buffer is None or not replay_store.supports(buffer):
+        if self._store_dir is None or buffer is None or not replay_store.supports(buffer):
             self.model.save_replay_buffer(path + ".replay.pkl")
             return
-        if self._replay is None or self._replay.store.resolve() != Path(store).resolve():
-            self._replay = replay_store.SegmentedReplayStore(Path(store))
+        # The state of the last load or save says which segments are new, if it was this store.
+        if self._replay is None or self._replay.store.resolve() != self._store_dir.resolve():
+            self._replay = replay_store.SegmentedReplayStore(self._store_dir)
         self._replay.save(
             buffer, Path(path + replay_store.MANIFEST_SUFFIX), self.model.num_timesteps
         )
@@ -475,7 +480,9 @@ class SACAgent(SB3Agent):
         if manifest.exists():
             assert self.model.replay_buffer is not None  # SAC.load builds it
             store = replay_store.SegmentedReplayStore(manifest.parent)
-            store.load(self.model.replay_buffer, manifest, self.model.num_timesteps)
+            self.model.replay_buffer = store.load(
+                self.model.replay_buffer, manifest, self.model.num_timesteps
+            )
             self._replay = store
         elif os.path.exists(buffer):
             self.model.load_replay_buffer(buffer)
