@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
-import click
 import numpy as np
 import typer
 from rich.console import Console
@@ -40,15 +40,19 @@ checkpoint is kept; resume with --resume)."""
 
 
 def _click_exceptions(name: str) -> tuple[type[BaseException], ...]:
-    """``name`` from click and from the copy of click that newer typers vendor."""
-    found = [getattr(click.exceptions, name)]
-    try:
-        from typer._click import exceptions as vendored  # typer >= 0.25 ships its own click
-    except ImportError:
-        pass
-    else:
-        if hasattr(vendored, name):
-            found.append(getattr(vendored, name))
+    """``name`` from click and from the copy of click that newer typers vendor.
+
+    typer >= 0.29 no longer depends on click, so click is there only when another
+    package (ray, wandb) brings it: neither copy may be assumed.
+    """
+    found: list[type[BaseException]] = []
+    for module in ("click.exceptions", "typer._click.exceptions"):
+        try:
+            exceptions = importlib.import_module(module)
+        except ImportError:
+            continue
+        if hasattr(exceptions, name):
+            found.append(getattr(exceptions, name))
     return tuple(found)
 
 

@@ -224,6 +224,33 @@ def test_help_documents_exit_codes(sprl):
         assert code in " ".join(res.stdout.split())
 
 
+def _typer_needs_click() -> bool:
+    from importlib.metadata import requires
+
+    return any(r.split()[0].lower().startswith("click") for r in requires("typer") or [])
+
+
+@pytest.mark.skipif(_typer_needs_click(), reason="this typer depends on click")
+def test_cli_works_without_click_installed():
+    """typer >= 0.29 vendors click: a base install has no click unless ray or wandb bring it."""
+    block_click = (
+        "import sys; sys.modules['click'] = None; sys.argv = ['sprl', *sys.argv[1:]];"
+        "from sprlcli.__main__ import main; main()"
+    )
+    ok = subprocess.run(
+        [sys.executable, "-c", block_click, "--help"], capture_output=True, text=True
+    )
+    assert ok.returncode == 0, ok.stderr
+    assert "Exit codes" in ok.stdout
+    bad = subprocess.run(
+        [sys.executable, "-c", block_click, "train", "--no-such-flag"],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2, bad.stderr
+    assert "Traceback" not in bad.stderr and "no-such-flag" in bad.stderr
+
+
 def test_resume_checks_before_writing_and_json_is_valid(sprl, tmp_path):
     run = tmp_path / "run"
     res = sprl("train", "--iterations", "2", "--out", str(run), *SMALL)
