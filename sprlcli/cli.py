@@ -597,7 +597,8 @@ def render(
     params = cfgmod.validate_params(
         "envs", env, env_cls, raw.get("env", {}).get("params", {}), "--set"
     )
-    plugin = env_cls.from_params(params)
+    with registry.building("envs", env):
+        plugin = env_cls.from_params(params)
     dim = plugin.context_space.dim
     pts = None
     if contexts is not None:

@@ -29,7 +29,7 @@ from pydantic import (
 
 from sprlcli import registry
 from sprlcli.api import Agent
-from sprlcli.errors import ConfigError, did_you_mean, excerpt
+from sprlcli.errors import ConfigError, did_you_mean, excerpt, reason
 
 # A config or spec holds a few hundred values; more after expanding YAML aliases is a bomb.
 MAX_YAML_NODES = 100_000
@@ -357,7 +357,7 @@ def load_yaml(path: Path) -> dict[str, Any]:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise ConfigError(
-            f"malformed YAML in {path}{at}: {getattr(exc, 'problem', None) or excerpt(str(exc))}."
+            f"malformed YAML in {path}{at}: {getattr(exc, 'problem', None) or reason(exc)}."
         ) from None
     if data is None:
         return {}
@@ -466,7 +466,8 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
     """
     env_cls = registry.load("envs", cfg.env.name)
     env_params = validate_params("envs", cfg.env.name, env_cls, cfg.env.params, where)
-    env = env_cls.from_params(env_params)
+    with registry.building("envs", cfg.env.name):
+        env = env_cls.from_params(env_params)
     targets = env.targets()
     target = cfg.env.target or env_cls.default_target
     if target not in targets:

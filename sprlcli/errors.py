@@ -82,6 +82,17 @@ def excerpt(value: Any, limit: int = EXCERPT_CHARS) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def reason(exc: BaseException, limit: int = 200) -> str:
+    """What an exception says, as one line of at most ``limit`` characters (its type's name
+    when it says nothing), for the "because" part of an error message.
+
+    Unlike :func:`excerpt` (a repr, cut to a few dozen characters, for a bad value), it keeps
+    the library's own words readable.
+    """
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def did_you_mean(name: object, choices: Iterable[object], clause: bool = False) -> str:
     """The hint for a misspelt ``name``: " Did you mean 'x'?" after a sentence, or with
     ``clause`` "; did you mean 'x'?" inside one; "" when no choice is close.

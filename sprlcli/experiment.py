@@ -29,7 +29,7 @@ from typing import Any
 
 from sprlcli.atomic import atomic_write
 from sprlcli.config import RunConfig
-from sprlcli.errors import ConfigError, PluginError, excerpt
+from sprlcli.errors import ConfigError, PluginError, excerpt, reason
 from sprlcli.launch import Task
 from sprlcli.runs import RunDir, RunState
 from sprlcli.specs import RunSpec, Spec
@@ -308,7 +308,7 @@ class ExperimentDir:
             meta = json.loads(path.read_text())
         except (OSError, ValueError) as exc:  # ValueError: JSON and UTF-8 decoding errors
             raise ConfigError(
-                f"{path} cannot be read ({excerpt(str(exc))}); it is written by `sprl "
+                f"{path} cannot be read ({reason(exc)}); it is written by `sprl "
                 "reproduce` and can be recreated by running the same command again."
             ) from None
         if not isinstance(meta, dict) or not isinstance(meta.get("runs", []), list):

@@ -33,7 +33,7 @@ from typing import IO, Any
 import numpy as np
 
 from sprlcli.atomic import AtomicPath
-from sprlcli.errors import ConfigError, excerpt
+from sprlcli.errors import ConfigError, excerpt, reason
 
 FORMATS = (".npy", ".npz", ".csv")
 WEIGHT_COLUMNS = ("weight", "weights")
@@ -103,7 +103,7 @@ def _check_header(fh: IO[bytes], size: int, path: Path, what: str) -> None:
         else:
             return  # a newer format: numpy's own checks apply
     except (ValueError, EOFError, OSError) as exc:
-        raise _fail(path, f"{what} is not a readable .npy array ({excerpt(str(exc))}).") from None
+        raise _fail(path, f"{what} is not a readable .npy array ({reason(exc)}).") from None
     if dtype.hasobject:
         raise _fail(
             path,
@@ -131,7 +131,7 @@ def _load_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
             _check_header(fh, path.stat().st_size, path, "the array")
         arr = np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError) as exc:
-        raise _fail(path, f"is not a readable .npy file ({excerpt(str(exc))}).") from None
+        raise _fail(path, f"is not a readable .npy file ({reason(exc)}).") from None
     return _numeric(arr, path, "the array"), None
 
 
@@ -162,7 +162,7 @@ def _load_npz(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
             if "weights" in data.files:
                 weights = _numeric(data["weights"], path, "'weights'")
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise _fail(path, f"is not a readable .npz archive ({excerpt(str(exc))}).") from None
+        raise _fail(path, f"is not a readable .npz archive ({reason(exc)}).") from None
     return particles, weights
 
 

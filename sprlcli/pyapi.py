@@ -165,7 +165,8 @@ def env_plugin(name: str, **params: Any) -> EnvPlugin:
     cls = registry.load("envs", name)
     where = f"sprl.make_env('{name}')"
     valid = cfgmod.validate_params("envs", name, cls, params, where)
-    return cls.from_params(valid)
+    with registry.building("envs", name):
+        return cls.from_params(valid)
 
 
 def make_env(name: str, render_mode: str | None = None, **params: Any):
@@ -335,4 +336,5 @@ def make_curriculum(
     valid = cfgmod.validate_params(
         "curricula", name, cls, merged, f"sprl.make_curriculum('{name}')"
     )
-    return cls.from_params(valid, ctx)
+    with registry.building("curricula", name):
+        return cls.from_params(valid, ctx)

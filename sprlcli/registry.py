@@ -14,6 +14,8 @@ from __future__ import annotations
 import importlib.metadata as md
 import inspect
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
 from typing import Literal, TypeAlias, overload
@@ -29,7 +31,7 @@ from sprlcli.api import (
     EnvPlugin,
     PluginParams,
 )
-from sprlcli.errors import PluginError, did_you_mean
+from sprlcli.errors import ConfigError, PluginError, SprlError, did_you_mean, reason
 
 GROUPS = {kind: f"sprl.{kind}" for kind in PLUGIN_KINDS}
 _NOTICES_SHOWN: dict = {}  # warnings' own bookkeeping of the deprecation notices shown
@@ -181,6 +183,32 @@ def load(kind: str, name: str) -> PluginClass:
             registry=_NOTICES_SHOWN,
         )
     return obj
+
+
+@contextmanager
+def building(kind: str, name: str) -> Iterator[None]:
+    """Name the plugin in what fails while a loaded plugin builds (its constructor,
+    ``from_params``, an env's ``make_batch``).
+
+    A ``ValueError`` is the plugin refusing its parameters: a ConfigError (exit 3). Any other
+    exception is a fault in the plugin's code: a PluginError (exit 4) that names its entry
+    point and distribution, so the user knows whose code to look at (``--debug`` shows the
+    traceback). sprl's own errors pass through.
+    """
+    try:
+        yield
+    except SprlError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(
+            f"{KIND_SINGULAR[kind]} '{name}' cannot be built from its parameters: {reason(exc)}."
+        ) from exc
+    except Exception as exc:
+        raise PluginError(
+            f"{find(kind, name).describe()} failed while it was being built: "
+            f"{type(exc).__name__}: {reason(exc)}. This is a fault in the plugin's "
+            "code; rerun with --debug for the traceback."
+        ) from exc
 
 
 # The env plugins' tables of paper hyperparameters, and the plugin kind their keys name.

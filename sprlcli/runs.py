@@ -49,7 +49,7 @@ import numpy as np
 
 from sprlcli.atomic import atomic_write, umask_mode
 from sprlcli.config import RunConfig, load_yaml, to_yaml, validate
-from sprlcli.errors import ConfigError, excerpt
+from sprlcli.errors import ConfigError, excerpt, reason
 
 try:
     import fcntl
@@ -418,7 +418,7 @@ class RunDir:
                 return list(csv.DictReader(fh))
         except (UnicodeDecodeError, csv.Error) as exc:
             raise ConfigError(
-                f"{path} is not a metrics table ({type(exc).__name__}: {excerpt(str(exc))}); "
+                f"{path} is not a metrics table ({type(exc).__name__}: {reason(exc)}); "
                 "sprl writes it from the run's checkpoint, so `sprl train --resume` rewrites it."
             ) from None
 
@@ -533,7 +533,7 @@ class RunDir:
                 state = pickle.load(fh)
         except Exception as exc:  # truncated or foreign file: name it instead of crashing
             raise ConfigError(
-                f"checkpoint {path} cannot be read ({type(exc).__name__}: {excerpt(str(exc))}). "
+                f"checkpoint {path} cannot be read ({type(exc).__name__}: {reason(exc)}). "
                 f"{self.older_checkpoint_hint(checkpoint)}"
             ) from None
         missing = [k for k in STATE_KEYS if not isinstance(state, dict) or k not in state]

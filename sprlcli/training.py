@@ -34,7 +34,7 @@ from sprlcli.api import (
     EnvPlugin,
 )
 from sprlcli.config import RunConfig
-from sprlcli.errors import ConfigError, Interrupted, excerpt
+from sprlcli.errors import ConfigError, Interrupted, reason
 from sprlcli.evaluation import evaluate_targets, target_names
 from sprlcli.runs import RunDir, save_snapshot_npz
 from sprlcli.vecenv import CurriculumVecEnv
@@ -82,7 +82,8 @@ def _resolved(value: T | None, name: str) -> T:
 
 def build_env(cfg: RunConfig) -> EnvPlugin:
     env_cls = registry.load("envs", cfg.env.name)
-    return env_cls.from_params(cfg.env.params)
+    with registry.building("envs", cfg.env.name):
+        return env_cls.from_params(cfg.env.params)
 
 
 @dataclass
@@ -125,19 +126,21 @@ class Session:
             steps_per_iteration=n_step,
             horizon=env.horizon,
         )
-        curriculum = cur_cls.from_params(cfg.curriculum.params, ctx)
+        with registry.building("curricula", cfg.curriculum.name):
+            curriculum = cur_cls.from_params(cfg.curriculum.params, ctx)
         space = env.context_space
 
         def source(n: int) -> np.ndarray:
             return space.project(curriculum.sample(n))
 
         hook = curriculum.observe_transitions if cur_cls.needs_transitions else None
-        try:
-            batch = env.make_batch(n_envs, streams.env)
-        except MemoryError:
-            raise ConfigError(
-                f"not enough memory for train.n_envs={t.n_envs} copies of env '{cfg.env.name}'."
-            ) from None
+        with registry.building("envs", cfg.env.name):
+            try:
+                batch = env.make_batch(n_envs, streams.env)
+            except MemoryError:
+                raise ConfigError(
+                    f"not enough memory for train.n_envs={t.n_envs} copies of env '{cfg.env.name}'."
+                ) from None
         vec = CurriculumVecEnv(
             batch,
             source,
@@ -221,7 +224,7 @@ class Session:
             self.agent.load(str(path))
         except Exception as exc:  # truncated or foreign zip: name the file instead of crashing
             raise ConfigError(
-                f"agent {path} cannot be loaded ({type(exc).__name__}: {excerpt(str(exc))}). {hint}"
+                f"agent {path} cannot be loaded ({type(exc).__name__}: {reason(exc)}). {hint}"
             ) from None
 
     def run_iteration(
@@ -290,18 +293,19 @@ def _build_agent(
     optimiser ranges, array sizes); this runs before the run directory exists, so bad input
     is reported (exit 3) with nothing written.
     """
-    try:
-        return agent_cls.from_params(cfg.agent.params, vec, ctx)
-    except (ValueError, AssertionError, MemoryError) as exc:
-        why = excerpt(str(exc), 300) or type(exc).__name__
-        if isinstance(exc, MemoryError):
-            why = (
-                f"not enough memory (train.steps_per_iteration={cfg.train.steps_per_iteration}, "
-                f"train.n_envs={cfg.train.n_envs})"
-            )
-        raise ConfigError(
-            f"agent '{cfg.agent.name}' cannot be built from its parameters: {why}."
-        ) from None
+    with registry.building("agents", _resolved(cfg.agent.name, "agent.name")):
+        try:
+            return agent_cls.from_params(cfg.agent.params, vec, ctx)
+        except (AssertionError, MemoryError) as exc:
+            why = reason(exc)
+            if isinstance(exc, MemoryError):
+                why = (
+                    f"not enough memory (train.steps_per_iteration="
+                    f"{cfg.train.steps_per_iteration}, train.n_envs={cfg.train.n_envs})"
+                )
+            raise ConfigError(
+                f"agent '{cfg.agent.name}' cannot be built from its parameters: {why}."
+            ) from None
 
 
 def _mean(x: np.ndarray) -> float:

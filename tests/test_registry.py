@@ -211,3 +211,53 @@ def test_from_params_validates_a_mapping_and_takes_a_params_instance():
     actx = AgentContext(seed=0, gamma=0.9, steps_per_iteration=64, n_envs=2)
     ppo = agent.from_params({"n_epochs": 2}, vec, actx)
     assert isinstance(ppo, agent) and ppo.model.n_epochs == 2
+
+
+class CrashingCurriculum(GoodCurriculum):
+    """A third-party curriculum with a bug in its constructor."""
+
+    def __init__(self, params, ctx):
+        super().__init__(params, ctx)
+        raise TypeError("unsupported operand type(s) for +: 'int' and 'NoneType'")
+
+
+class RefusingCurriculum(GoodCurriculum):
+    """A curriculum that rejects its (valid) parameters for the given context space."""
+
+    def __init__(self, params, ctx):
+        super().__init__(params, ctx)
+        raise ValueError("needs a 2-D context space, got 3 dimensions " + "x" * 400)
+
+
+def test_a_plugin_failing_while_it_builds_is_named_with_its_distribution(
+    monkeypatch, fake_module
+):
+    """A bug in a plugin's constructor is the plugin's error (exit 4, its distribution named);
+    a ValueError is its parameters' (exit 3); neither is an "unexpected failure"."""
+    import sprlcli.pyapi as pyapi
+    from sprlcli.errors import ConfigError
+
+    fake_module.Crashing = CrashingCurriculum
+    fake_module.Refusing = RefusingCurriculum
+    _fake_entry_points(
+        monkeypatch,
+        [
+            ("crashing", "fake_sprl_plugins:Crashing", "dist-c"),
+            ("refusing", "fake_sprl_plugins:Refusing", "dist-r"),
+        ],
+    )
+    with pytest.raises(PluginError) as crashed:
+        pyapi.make_curriculum("crashing", space=([0.0, 0.0], [1.0, 1.0]))
+    msg = crashed.value.message
+    for part in ("'crashing'", "dist-c", "9.9", "fake_sprl_plugins:Crashing", "TypeError"):
+        assert part in msg, (part, msg)
+    assert "'int' and 'NoneType'" in msg and "--debug" in msg
+    assert crashed.value.exit_code == 4
+    assert isinstance(crashed.value.__cause__, TypeError)  # --debug shows the real traceback
+
+    with pytest.raises(ConfigError) as refused:
+        pyapi.make_curriculum("refusing", space=([0.0, 0.0], [1.0, 1.0]))
+    msg = refused.value.message
+    assert "curriculum 'refusing' cannot be built" in msg
+    assert "needs a 2-D context space, got 3 dimensions" in msg  # the reason, unmangled
+    assert len(msg) < 300 and refused.value.exit_code == 3
