@@ -459,6 +459,15 @@ class Agent(abc.ABC):
     def load(self, path: str) -> None:
         """Restore what :meth:`save` wrote into this agent."""
 
+    def load_policy(self, path: str) -> None:
+        """Optional: restore only what acting needs from what :meth:`save` wrote to ``path``.
+
+        ``sprl evaluate`` and ``sprl watch`` call it; resuming calls :meth:`load`. The default
+        is :meth:`load`. An agent with large state that only training needs (SAC's replay
+        buffer) skips reading it, so a checkpoint is evaluated without it.
+        """
+        self.load(path)
+
     def set_checkpoint_store(self, store: str) -> None:
         """Optional: a folder of the run that outlives single checkpoints, the agent's own.
 

@@ -36,10 +36,10 @@ def evaluate_run(
         ckpt = run.latest_checkpoint()
         # A run that is not complete (e.g. being extended) has no current final model.
         if run.final_model.exists() and run.is_complete and not use_checkpoint:
-            session.load_agent(run.final_model, LOAD_HINT)
+            session.load_agent(run.final_model, LOAD_HINT, policy_only=True)
             model = "final model"
         elif ckpt is not None:
-            session.load_agent(ckpt / "agent.zip", LOAD_HINT)
+            session.load_agent(ckpt / "agent.zip", LOAD_HINT, policy_only=True)
             model = f"checkpoint {ckpt.name}"
         else:
             raise ConfigError(f"{run_dir} has no final model and no checkpoint to evaluate.")

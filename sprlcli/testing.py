@@ -1009,7 +1009,8 @@ def check_agent(
     steps; ``predict`` gives one finite action per observation; ``value``, when provided, one
     finite value per observation; ``save`` then ``load`` into an agent built with another seed
     gives the same predictions and values, and the loaded agent can learn on; so does a
-    checkpoint saved after ``set_checkpoint_store``, loaded from a run folder that was moved.
+    checkpoint saved after ``set_checkpoint_store``, loaded from a run folder that was moved;
+    ``load_policy`` of the final model (``include_buffers=False``) gives the same actions.
     """
     from sprlcli.vecenv import CurriculumVecEnv
 
@@ -1104,3 +1105,14 @@ def check_agent(
         )
         if learn_steps:
             third.learn(learn_steps)
+        # What `sprl evaluate` and `sprl watch` do: only the policy, from the final model.
+        fourth = build(seed + 3)
+        fourth.load_policy(str(Path(tmp) / "final.zip"))
+        actions4, _ = outputs(fourth)
+        _require(
+            bool(np.allclose(actions, actions4, rtol=1e-6, atol=1e-7)),
+            plugin,
+            "save / load",
+            "a fresh agent that loaded the final model (save(include_buffers=False)) with "
+            "load_policy() predicts other actions",
+        )

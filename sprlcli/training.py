@@ -217,11 +217,15 @@ class Session:
             out.update({prefix + k: v for k, v in res.metrics().items()})
         return out
 
-    def load_agent(self, path: Path, hint: str) -> None:
-        """Load the agent's weights from ``path``; a file that does not load is a ConfigError
-        naming it, with ``hint`` (what to do instead)."""
+    def load_agent(self, path: Path, hint: str, policy_only: bool = False) -> None:
+        """Load the agent from ``path`` (with ``policy_only``, only what acting needs:
+        :meth:`Agent.load_policy`); a file that does not load is a ConfigError naming it, with
+        ``hint`` (what to do instead)."""
         try:
-            self.agent.load(str(path))
+            if policy_only:
+                self.agent.load_policy(str(path))
+            else:
+                self.agent.load(str(path))
         except Exception as exc:  # truncated or foreign zip: name the file instead of crashing
             raise ConfigError(
                 f"agent {path} cannot be loaded ({type(exc).__name__}: {reason(exc)}). {hint}"

@@ -58,6 +58,9 @@ class LoadedPolicy:
         self.session.vec.close()
 
 
+WATCH_HINT = "Watch another checkpoint with --checkpoint, or train the run again."
+
+
 def _checkpoint_file(run: RunDir, iteration: int) -> Path:
     path = run.checkpoints / f"iter_{iteration:05d}" / "agent.zip"
     if path.exists():
@@ -88,7 +91,7 @@ def load_policy(run_dir: Path, checkpoint: int | None = None) -> LoadedPolicy:
         raise ConfigError(f"{run_dir} has no final model and no checkpoint to watch.")
     session = Session.build(cfg)
     try:
-        session.agent.load(str(agent_file))
+        session.load_agent(agent_file, WATCH_HINT, policy_only=True)
     except BaseException:
         session.vec.close()
         raise

@@ -229,9 +229,7 @@ class RefusingCurriculum(GoodCurriculum):
         raise ValueError("needs a 2-D context space, got 3 dimensions " + "x" * 400)
 
 
-def test_a_plugin_failing_while_it_builds_is_named_with_its_distribution(
-    monkeypatch, fake_module
-):
+def test_a_plugin_failing_while_it_builds_is_named_with_its_distribution(monkeypatch, fake_module):
     """A bug in a plugin's constructor is the plugin's error (exit 4, its distribution named);
     a ValueError is its parameters' (exit 3); neither is an "unexpected failure"."""
     import sprlcli.pyapi as pyapi

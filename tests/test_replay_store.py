@@ -310,3 +310,27 @@ def test_a_sac_run_checkpoints_its_buffer_in_the_store_and_resumes_it_exactly(
 
     policy = load_policy(run.path, 4)  # a one-env agent on a checkpoint of two envs
     assert policy is not None
+
+
+def test_evaluating_and_watching_a_sac_checkpoint_read_no_replay_buffer(tmp_path):
+    """Acting needs only the policy: a checkpoint evaluates and plays with its run's replay
+    store gone (a copied checkpoint), and the loaded agent holds no transitions."""
+    import shutil
+
+    from sprlcli.evaluate_run import evaluate_run
+    from sprlcli.runs import RunDir
+    from sprlcli.training import train
+    from sprlcli.watch import load_policy
+
+    cfg = sac_config(3)
+    run = RunDir.create(tmp_path / "run", cfg, ["test"])
+    train(cfg, run)
+    shutil.rmtree(run.agent_store)  # what a resume would need, and acting must not
+
+    policy = load_policy(run.path, 3)
+    assert policy.session.agent.model.replay_buffer.size() == 0
+    action = policy.act(policy.session.env.initial_observations(np.zeros((1, 2)), None)[0])
+    assert np.isfinite(action).all()
+    results = evaluate_run(run.path, episodes=2, use_checkpoint=True)
+    assert results["model"] == "checkpoint iter_00003"
+    assert np.isfinite(results["targets"]["mu1"]["return"])

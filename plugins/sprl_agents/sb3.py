@@ -472,6 +472,11 @@ class SACAgent(SB3Agent):
             buffer, Path(path + replay_store.MANIFEST_SUFFIX), self.model.num_timesteps
         )
 
+    def load_policy(self, path: str) -> None:
+        """The actor and critics of ``path`` without its replay buffer (evaluating, watching)."""
+        super().load(path)
+        self._replay = None
+
     def load(self, path: str) -> None:
         super().load(path)
         self._replay = None
