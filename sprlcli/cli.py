@@ -241,17 +241,17 @@ def train(
     if resume is not None:
         from sprlcli.resume import prepare_resume
 
-        given = [v for k, v in flags.items() if k != "train.iterations"]
+        given = [v for k, v in flags.items() if k not in ("train.iterations", "train.device")]
         if any(v is not None for v in [*given, config, out_dir]) or set_ or overwrite:
             raise UsageError(
-                "--resume continues a run with its saved config; only --iterations may be "
-                "given with it (to extend the run)."
+                "--resume continues a run with its saved config; only --iterations (to extend "
+                "the run) and --device (to continue on another machine) may be given with it."
             )
         if print_config:
             raise UsageError(
                 f"--print-config shows a new run's config; a run's own is {resume}/config.yaml."
             )
-        run, cfg, session = prepare_resume(resume, iterations, sys.argv)
+        run, cfg, session = prepare_resume(resume, iterations, sys.argv, device=device)
         for note in run.notes:
             err.print(Text(f"note: {note}"), soft_wrap=True)
         if session is None:

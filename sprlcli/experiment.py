@@ -104,11 +104,15 @@ def comparable(cfg: RunConfig) -> dict[str, Any]:
     """A run config as the "same experiment" check compares it.
 
     Where metrics are mirrored (``train.loggers``) changes no result, so it is left out: a
-    spec may add TensorBoard to an experiment that is already running. Fields a stored config
-    lacks (written before they existed) compare as their defaults, since validation fills them.
+    spec may add TensorBoard to an experiment that is already running. So is the torch device
+    (``train.device``, resolved on each machine): it changes numbers only by float round-off,
+    and an experiment started on a GPU machine continues, and is reported, on a CPU one (each
+    resume records its device in the run's ``meta.json``). Fields a stored config lacks
+    (written before they existed) compare as their defaults, since validation fills them.
     """
     data = cfg.model_dump(mode="json")
     data["train"].pop("loggers", None)
+    data["train"].pop("device", None)
     return data
 
 

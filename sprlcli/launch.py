@@ -164,7 +164,7 @@ def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dic
                 if resumed:
                     session.restore(run)
                     run.remove_temporaries()
-                    run.record_resume(argv, session.iteration)
+                    run.record_resume(argv, session.iteration, device=cfg.train.device)
                 print(budget_line(cfg, session.iteration), flush=True)
                 # One line per finished iteration, so `tail -f log.txt` follows a slow run.
                 train(cfg, run, session=session, on_event=LineLog().event, stop=stop)

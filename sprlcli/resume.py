@@ -22,9 +22,13 @@ from sprlcli.training import Session
 
 
 def prepare_resume(
-    path, iterations: int | None, argv: list[str]
+    path, iterations: int | None, argv: list[str], device: str | None = None
 ) -> tuple[RunDir, RunConfig, Session | None]:
     """The run, its (possibly extended) config and a restored session (None: already complete).
+
+    ``device`` continues the run on another torch device than its config names (a run started
+    on a GPU machine, resumed on a laptop); the config file keeps the device it was started
+    on, and ``meta.json``'s resume entry records the one used.
 
     The run stays locked (:meth:`RunDir.lock`) until ``run.unlock()`` or the process ends (on
     an error it is unlocked again); ``run.notes`` says what the user should know (e.g. a
@@ -32,17 +36,31 @@ def prepare_resume(
     """
     run = RunDir.open(path).lock()
     try:
-        return _prepare_locked(run, iterations, argv)
+        return _prepare_locked(run, iterations, argv, device)
     except BaseException:
         run.unlock()  # nothing was written; let the next attempt (or a library caller) lock it
         raise
 
 
 def _prepare_locked(
-    run: RunDir, iterations: int | None, argv: list[str]
+    run: RunDir, iterations: int | None, argv: list[str], device: str | None
 ) -> tuple[RunDir, RunConfig, Session | None]:
     where = str(run.config_path)
-    cfg = cfgmod.resolve(run.read_config(), where)
+    saved = run.read_config()
+    started_on = saved.train.device
+    if device is not None:
+        train = saved.train.model_copy(update={"device": device})
+        saved = saved.model_copy(update={"train": train})
+        where = f"{where}, with --device {device}"
+    try:
+        cfg = cfgmod.resolve(saved, where)
+    except ConfigError as exc:
+        if device is None and "train.device" in exc.message:
+            raise ConfigError(
+                f"{exc.message} To continue the run on this machine, add --device to the "
+                f"resume: `sprl train --resume {run.path} --device cpu`."
+            ) from None
+        raise
     if iterations is not None:
         data = cfg.model_dump(mode="json")
         data["train"]["iterations"] = iterations
@@ -66,8 +84,10 @@ def _prepare_locked(
     session.restore(run)
     # All checks passed: now the run directory may change.
     if iterations is not None:
-        run.write_config(cfg)
+        # The extended config; a --device of this resume stays out of it (see above).
+        kept = cfg.train.model_copy(update={"device": started_on})
+        run.write_config(cfg.model_copy(update={"train": kept}))
     run.reopen()
     run.remove_temporaries()
-    run.record_resume(argv, done)
+    run.record_resume(argv, done, device=cfg.train.device)
     return run, cfg, session

@@ -354,8 +354,9 @@ class RunDir:
         self.complete_marker.unlink(missing_ok=True)
         shutil.rmtree(self.final_model.parent, ignore_errors=True)
 
-    def record_resume(self, argv: list[str], done: int) -> None:
-        """Append this resume (command, iteration, package versions and changes) to meta.json."""
+    def record_resume(self, argv: list[str], done: int, device: str | None = None) -> None:
+        """Append this resume (command, iteration, package versions and changes, the torch
+        device it trains on) to meta.json."""
         try:
             meta = json.loads(self.meta_path.read_text())
         except (OSError, json.JSONDecodeError):
@@ -367,6 +368,8 @@ class RunDir:
             "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "versions": versions,
         }
+        if device is not None:
+            entry["device"] = device
         changed = {k: (meta.get("versions", {}).get(k), v) for k, v in versions.items()}
         entry["versions_changed"] = {
             k: list(v) for k, v in changed.items() if v[0] not in (None, v[1])

@@ -412,6 +412,45 @@ def test_duplicate_yaml_keys_and_boolean_ints_are_refused(tmp_path):
 # --------------------------------------------------------------------------- resume edge cases
 
 
+def test_a_run_started_on_a_gpu_resumes_on_this_cpu_with_device(run_copy, sprl):
+    """A run whose config names a CUDA device this machine lacks: the resume says to add
+    --device, and with it the run continues here; config.yaml keeps the device it was started
+    on, meta.json records the one used."""
+    import yaml
+
+    from sprlcli.errors import ConfigError
+    from sprlcli.experiment import comparable
+    from sprlcli.resume import prepare_resume
+
+    cfg_path = run_copy / "config.yaml"
+    data = yaml.safe_load(cfg_path.read_text())
+    data["train"]["device"] = "cuda:7"
+    cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    _unfinish(run_copy)
+    before = _tree(run_copy)
+    with pytest.raises(ConfigError) as refused:
+        prepare_resume(run_copy, None, ["test"])
+    assert f"sprl train --resume {run_copy} --device cpu" in refused.value.message
+    assert _tree(run_copy) == before  # nothing written
+
+    res = sprl("train", "--resume", str(run_copy), "--device", "cpu", "--iterations", "3")
+    assert res.returncode == 0, res.stderr
+    assert (run_copy / "COMPLETE").exists()
+    saved = yaml.safe_load(cfg_path.read_text())
+    assert saved["train"]["device"] == "cuda:7" and saved["train"]["iterations"] == 3
+    resume = json.loads((run_copy / "meta.json").read_text())["resumes"][-1]
+    assert resume["device"] == "cpu" and resume["from_iteration"] == 2
+
+    # Other flags stay refused with --resume.
+    bad = sprl("train", "--resume", str(run_copy), "--seed", "3")
+    assert bad.returncode == 2 and "--device" in bad.stderr
+    # sprl reproduce treats the device like the loggers: not part of "the same experiment".
+    cpu = _tiny_cfg()
+    gpu = cpu.model_copy(update={"train": cpu.train.model_copy(update={"device": "cuda"})})
+    assert comparable(gpu) == comparable(cpu)
+    assert comparable(cpu) != comparable(_tiny_cfg(3))
+
+
 def test_dangling_latest_falls_back_to_the_newest_whole_checkpoint(run_copy):
     from sprlcli.resume import prepare_resume
 
