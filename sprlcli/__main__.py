@@ -2,12 +2,14 @@
 
 The entry point lives here, not in ``sprlcli.cli``, so that a Ctrl-C while ``sprlcli.cli``
 and its dependencies are still being imported (about a second) is caught too: it prints the
-same one-line message as any other interruption and exits 130, without a traceback.
+same one-line message as any other interruption and exits 130, without a traceback. SIGTERM
+is handled as Ctrl-C is (:func:`stop_gracefully_on_sigterm`).
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import sys
 
 EXIT_INTERRUPTED = 130  # sprlcli.errors.EXIT_INTERRUPTED, which may not be imported yet
@@ -33,7 +35,25 @@ def _exit_interrupted() -> None:
     os._exit(EXIT_INTERRUPTED)
 
 
+def _terminate_as_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def stop_gracefully_on_sigterm() -> None:
+    """Make SIGTERM stop ``sprl`` as Ctrl-C does: a run stops at its last checkpoint, and a
+    second signal stops at once.
+
+    ``kill PID`` and batch schedulers (SLURM before its SIGKILL, Kubernetes) send SIGTERM, and
+    a job started in the background by a script (``nohup sprl reproduce ... &``) has SIGINT
+    ignored, so without this the only way to stop it would lose the iterations in progress
+    and leave no "interrupted" line. A SIGTERM that was set to be ignored stays ignored.
+    """
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _terminate_as_interrupt)
+
+
 def main() -> None:
+    stop_gracefully_on_sigterm()
     try:
         from sprlcli.cli import main as cli_main
     except KeyboardInterrupt:

@@ -17,9 +17,10 @@ The local launcher keeps ``--jobs`` worker processes ('spawn') of its own rather
 
 * a worker that dies (out of memory, SIGKILL) fails only the run it held, with a line in that
   run's log; a fresh worker takes the next queued run, and never-started runs stay queued;
-* Ctrl-C (SIGINT to the launcher; the workers ignore SIGINT so a terminal's Ctrl-C reaches
-  only the launcher's decision): queued runs are cancelled and running ones stop after their
-  next iteration, which they checkpoint first. A second Ctrl-C terminates the workers at once.
+* Ctrl-C or SIGTERM (to the launcher; the workers ignore both, so a terminal's Ctrl-C or a
+  scheduler's SIGTERM to the process group reaches only the launcher's decision): queued runs
+  are cancelled and running ones stop after their next iteration, which they checkpoint first.
+  A second one kills the workers at once.
   Either way the launcher raises :class:`LaunchInterrupted`; every run keeps its last
   checkpoint, so the same command later finishes only what is missing.
 
@@ -215,7 +216,10 @@ def _worker_main(conn: Any, run: Callable[..., dict[str, Any]]) -> None:
     The stop request travels on the task pipe (no shared semaphore that an interrupted
     launcher would leave behind): ``stop()`` reads it between iterations of the run.
     """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the launcher's to handle
+    # Ctrl-C and SIGTERM are the launcher's to handle (a terminal or a scheduler signals the
+    # whole process group): it asks its workers to stop, or kills them.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _watch_parent()
     stopped = False
 
@@ -334,16 +338,18 @@ def _worker_environment() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored meanwhile (main thread only; elsewhere signals cannot be set)."""
+def _interrupts_ignored() -> Iterator[None]:
+    """SIGINT and SIGTERM ignored meanwhile (main thread only; elsewhere signals cannot be
+    set)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    before = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, before)
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
 
 
 @dataclass
@@ -370,10 +376,10 @@ class _LocalPool:
     def _start_worker(self) -> _Worker:
         parent, child = self.ctx.Pipe()
         proc = self.ctx.Process(target=_worker_main, args=(child, self.run), daemon=True)
-        # The child inherits SIGINT ignored from its first instruction, so a terminal Ctrl-C
-        # during its start-up cannot print a traceback from it (a Ctrl-C in those milliseconds
-        # is lost; the next one counts).
-        with _worker_environment(), _sigint_ignored():
+        # The child inherits SIGINT and SIGTERM ignored from its first instruction, so a
+        # terminal Ctrl-C during its start-up cannot print a traceback from it (a Ctrl-C in
+        # those milliseconds is lost; the next one counts).
+        with _worker_environment(), _interrupts_ignored():
             proc.start()
         child.close()
         worker = _Worker(proc, parent)
@@ -394,7 +400,7 @@ class _LocalPool:
                 worker.conn.send(queue[0].as_dict())
             except OSError:  # died just now, before it got the task: the task stays queued
                 worker.conn.close()
-                worker.process.terminate()
+                worker.process.kill()
                 self.workers.remove(worker)
                 continue
             worker.task = queue.pop(0)
@@ -440,19 +446,17 @@ class _LocalPool:
         for w in self.workers:
             w.process.join(timeout=10)
             if w.process.is_alive():
-                w.process.terminate()
+                w.process.kill()  # workers ignore SIGTERM
                 w.process.join()
 
     def kill(self) -> None:
-        """Terminate every worker now (a second Ctrl-C); each run keeps its last checkpoint."""
+        """Kill every worker now (a second Ctrl-C); each run keeps its last checkpoint, which
+        is written atomically. SIGKILL, since workers ignore SIGTERM."""
         for w in self.workers:
-            if w.process.is_alive():
-                w.process.terminate()
-        for w in self.workers:
-            w.process.join(timeout=10)
             if w.process.is_alive():
                 w.process.kill()
-                w.process.join()
+        for w in self.workers:
+            w.process.join()
         self.workers.clear()
 
 
@@ -520,11 +524,11 @@ def launch_local(
         pool.close()
         raise
     except KeyboardInterrupt:
-        with _sigint_ignored():
+        with _interrupts_ignored():
             pool.kill()
         raise LaunchInterrupted(at_once=True) from None
     except BaseException:
-        with _sigint_ignored():
+        with _interrupts_ignored():
             pool.kill()
         raise
     pool.close()
@@ -589,14 +593,14 @@ def launch_ray(
     except KeyboardInterrupt:
         # Ray tasks cannot share the local stop flag: cancel them all; each run keeps its last
         # checkpoint and resumes from it on the next launch.
-        with _sigint_ignored():
+        with _interrupts_ignored():
             for ref in pending:
                 with contextlib.suppress(Exception):
                     ray.cancel(ref, force=True)
         raise LaunchInterrupted(at_once=True) from None
     finally:
         if started_here:
-            with _sigint_ignored():
+            with _interrupts_ignored():
                 ray.shutdown()
     return state.results
 

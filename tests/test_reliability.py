@@ -311,8 +311,10 @@ def test_a_killed_worker_fails_its_run_alone(tmp_path):
     assert results["queued"].status == "complete"  # ran on a fresh worker
 
 
-def test_ctrl_c_on_reproduce_stops_at_a_checkpoint_and_exits_130(tmp_path):
-    """The real thing: `sprl reproduce --jobs 1` with queued runs gets SIGINT."""
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_on_reproduce_stops_at_a_checkpoint_and_exits_130(tmp_path, sig):
+    """The real thing: `sprl reproduce --jobs 1` with queued runs gets SIGINT or SIGTERM,
+    sent to its whole process group as a terminal or a batch scheduler does."""
     spec = tmp_path / "tiny.yaml"
     spec.write_text(yaml.safe_dump(TINY_SPEC, sort_keys=False))
     exp = tmp_path / "exp"
@@ -324,13 +326,14 @@ def test_ctrl_c_on_reproduce_stops_at_a_checkpoint_and_exits_130(tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=stderr,
         env=dict(os.environ, OMP_NUM_THREADS="1"),
+        start_new_session=True,  # its own process group, to signal launcher and workers
     )
     try:
         deadline = time.monotonic() + 240
         while not (runs / "seed0" / "checkpoints" / "LATEST").exists():
             assert proc.poll() is None and time.monotonic() < deadline, "no checkpoint written"
             time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
+        os.killpg(proc.pid, sig)
         rc = proc.wait(timeout=240)
     finally:
         if proc.poll() is None:
@@ -972,13 +975,15 @@ config.resolve = resolve
     assert not (tmp_path / "run").exists()
 
 
-def test_sigint_while_training_keeps_the_last_checkpoint_and_exits_130(tmp_path):
-    setup = """
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_sigint_while_training_keeps_the_last_checkpoint_and_exits_130(tmp_path, sig):
+    """Ctrl-C, and SIGTERM (`kill PID`, a batch scheduler) alike."""
+    setup = f"""
 from sprlcli import training
 real = training.Session.run_iteration
 def run_iteration(self, *args, **kwargs):
-    if self.iteration == 1:  # iteration 1 is checkpointed; Ctrl-C in the middle of the next
-        os.kill(os.getpid(), signal.SIGINT)
+    if self.iteration == 1:  # iteration 1 is checkpointed; the signal in the middle of the next
+        os.kill(os.getpid(), signal.{sig})
         time.sleep(5)
     return real(self, *args, **kwargs)
 training.Session.run_iteration = run_iteration
