@@ -25,6 +25,8 @@ def _exit_interrupted() -> None:
     130. Every file sprl writes is atomic or flushed by then, and workers exit with their
     launcher, so skipping the interpreter's finalisation loses nothing.
     """
+    for sig in (signal.SIGINT, signal.SIGTERM):  # a second signal must not interrupt the exit
+        signal.signal(sig, signal.SIG_IGN)
     if "logging" in sys.modules:
         sys.modules["logging"].shutdown()
     for stream in (sys.stdout, sys.stderr):
@@ -40,13 +42,15 @@ def _terminate_as_interrupt(signum: int, frame: object) -> None:
 
 
 def stop_gracefully_on_sigterm() -> None:
-    """Make SIGTERM stop ``sprl`` as Ctrl-C does: a run stops at its last checkpoint, and a
-    second signal stops at once.
+    """Make SIGTERM stop ``sprl`` as Ctrl-C does: ``sprl train`` keeps its last checkpoint,
+    ``sprl reproduce``'s runs checkpoint the iteration they are in, and a second signal stops
+    at once.
 
     ``kill PID`` and batch schedulers (SLURM before its SIGKILL, Kubernetes) send SIGTERM, and
     a job started in the background by a script (``nohup sprl reproduce ... &``) has SIGINT
-    ignored, so without this the only way to stop it would lose the iterations in progress
-    and leave no "interrupted" line. A SIGTERM that was set to be ignored stays ignored.
+    ignored, so without this the only way to stop it would kill it outright, with its workers
+    mid-iteration and no "interrupted" line. A SIGTERM that was set to be ignored stays
+    ignored.
     """
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate_as_interrupt)

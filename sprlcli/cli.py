@@ -40,19 +40,22 @@ checkpoint is kept; resume with --resume)."""
 
 
 def _click_exceptions(name: str) -> tuple[type[BaseException], ...]:
-    """``name`` from click and from the copy of click that newer typers vendor.
+    """``name`` from click and from the copy of click that newer typers vendor (their
+    ``Abort`` lives in ``typer.exceptions``).
 
     typer >= 0.29 no longer depends on click, so click is there only when another
     package (ray, wandb) brings it: neither copy may be assumed.
     """
     found: list[type[BaseException]] = []
-    for module in ("click.exceptions", "typer._click.exceptions"):
+    # typer 0.29's vendored click raises typer.exceptions.Abort, not one of its own.
+    for module in ("click.exceptions", "typer._click.exceptions", "typer.exceptions"):
         try:
             exceptions = importlib.import_module(module)
         except ImportError:
             continue
-        if hasattr(exceptions, name):
-            found.append(getattr(exceptions, name))
+        cls = getattr(exceptions, name, None)
+        if cls is not None and cls not in found:
+            found.append(cls)
     return tuple(found)
 
 

@@ -89,7 +89,11 @@ def reason(exc: BaseException, limit: int = 200) -> str:
     Unlike :func:`excerpt` (a repr, cut to a few dozen characters, for a bad value), it keeps
     the library's own words readable.
     """
-    text = " ".join(str(exc).split()) or type(exc).__name__
+    try:  # a message that fails to render must not replace the error it explains
+        said = str(exc)[: limit * 4]  # bounded before splitting: messages can be huge
+    except Exception:
+        said = ""
+    text = " ".join(said.split()) or type(exc).__name__
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 

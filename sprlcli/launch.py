@@ -210,6 +210,10 @@ def _watch_parent() -> None:
 STOP = "stop"  # what the launcher sends a busy worker on Ctrl-C
 
 
+def _ignore_signal(signum: int, frame: object) -> None:
+    """A worker's SIGINT / SIGTERM handler: the launcher decides what a signal means."""
+
+
 def _worker_main(conn: Any, run: Callable[..., dict[str, Any]]) -> None:
     """A local worker: run the tasks the launcher sends until it sends None (or goes away).
 
@@ -217,9 +221,11 @@ def _worker_main(conn: Any, run: Callable[..., dict[str, Any]]) -> None:
     launcher would leave behind): ``stop()`` reads it between iterations of the run.
     """
     # Ctrl-C and SIGTERM are the launcher's to handle (a terminal or a scheduler signals the
-    # whole process group): it asks its workers to stop, or kills them.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # whole process group): it asks its workers to stop, or kills them. A no-op handler, not
+    # SIG_IGN: an ignored signal stays ignored across exec, so every program a run starts
+    # (wandb's service, a plugin's simulator) could no longer be terminated.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _ignore_signal)
     _watch_parent()
     stopped = False
 
@@ -344,12 +350,31 @@ def _interrupts_ignored() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    before = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+    before: dict[int, Any] = {}
+    try:
+        # One at a time inside the try: a signal landing between the two is restored too.
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            before[sig] = signal.getsignal(sig)
+            signal.signal(sig, signal.SIG_IGN)
+        yield
+    finally:
+        for signum, handler in before.items():
+            # None: a handler installed from C, which Python cannot reinstall.
+            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+
+
+@contextlib.contextmanager
+def _sigterm_kept() -> Iterator[None]:
+    """SIGTERM's handler as it was before the block: ``ray.init`` replaces it with
+    ``sys.exit``, which would skip the cancellation, the "interrupted" line and exit 130."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.getsignal(signal.SIGTERM)
     try:
         yield
     finally:
-        for sig, handler in before.items():
-            signal.signal(sig, handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if before is None else before)
 
 
 @dataclass
@@ -566,10 +591,11 @@ def launch_ray(
             "include_dashboard": False,
             "configure_logging": False,
         }
-        if address:
-            ray.init(address=address, **kwargs)
-        else:
-            ray.init(num_cpus=max(1, jobs), **kwargs)
+        with _sigterm_kept():
+            if address:
+                ray.init(address=address, **kwargs)
+            else:
+                ray.init(num_cpus=max(1, jobs), **kwargs)
     try:
         pending: list[Any] = []
         remote = ray.remote(num_cpus=1, max_retries=0)(run_one)

@@ -47,7 +47,8 @@ def describe_one(kind: str, name: str) -> dict[str, Any]:
         "parameters": parameters(cls.Params),
     }
     if kind == "envs":
-        out.update(describe_env(cast("type[EnvPlugin]", cls)))
+        with registry.building(kind, name):  # describing builds the env with its defaults
+            out.update(describe_env(cast("type[EnvPlugin]", cls)))
     return out
 
 

@@ -203,6 +203,13 @@ def building(kind: str, name: str) -> Iterator[None]:
         raise ConfigError(
             f"{KIND_SINGULAR[kind]} '{name}' cannot be built from its parameters: {reason(exc)}."
         ) from exc
+    except ImportError as exc:  # the plugin's code is fine; this machine lacks a package
+        missing = f"'{exc.name}'" if getattr(exc, "name", None) else "a module"
+        raise PluginError(
+            f"{find(kind, name).describe()} needs {missing}, which cannot be imported here: "
+            f"{reason(exc)}. Install the package it names (the plugin's documentation lists "
+            "its extras)."
+        ) from exc
     except Exception as exc:
         raise PluginError(
             f"{find(kind, name).describe()} failed while it was being built: "

@@ -239,6 +239,13 @@ def test_env_and_agent_checks_name_what_is_broken():
     with pytest.raises(PluginCheckError, match="save / load"):
         check_agent(ForgetfulPPO, {"n_epochs": 1}, learn_steps=0)
 
+    class PolicyForgetfulPPO(PPOAgent):  # what sprl evaluate and sprl watch call
+        def load_policy(self, path: str) -> None:
+            pass
+
+    with pytest.raises(PluginCheckError, match=r"load_policy\(\) predicts other actions"):
+        check_agent(PolicyForgetfulPPO, {"n_epochs": 1}, learn_steps=0)
+
 
 # --------------------------------------------------------------------------- plugins check
 

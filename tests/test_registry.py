@@ -229,6 +229,14 @@ class RefusingCurriculum(GoodCurriculum):
         raise ValueError("needs a 2-D context space, got 3 dimensions " + "x" * 400)
 
 
+class NeedyCurriculum(GoodCurriculum):
+    """A curriculum whose optional dependency is not installed."""
+
+    def __init__(self, params, ctx):
+        super().__init__(params, ctx)
+        import sprl_no_such_package_xyz  # noqa: F401
+
+
 def test_a_plugin_failing_while_it_builds_is_named_with_its_distribution(monkeypatch, fake_module):
     """A bug in a plugin's constructor is the plugin's error (exit 4, its distribution named);
     a ValueError is its parameters' (exit 3); neither is an "unexpected failure"."""
@@ -237,11 +245,13 @@ def test_a_plugin_failing_while_it_builds_is_named_with_its_distribution(monkeyp
 
     fake_module.Crashing = CrashingCurriculum
     fake_module.Refusing = RefusingCurriculum
+    fake_module.Needy = NeedyCurriculum
     _fake_entry_points(
         monkeypatch,
         [
             ("crashing", "fake_sprl_plugins:Crashing", "dist-c"),
             ("refusing", "fake_sprl_plugins:Refusing", "dist-r"),
+            ("needy", "fake_sprl_plugins:Needy", "dist-n"),
         ],
     )
     with pytest.raises(PluginError) as crashed:
@@ -259,3 +269,22 @@ def test_a_plugin_failing_while_it_builds_is_named_with_its_distribution(monkeyp
     assert "curriculum 'refusing' cannot be built" in msg
     assert "needs a 2-D context space, got 3 dimensions" in msg  # the reason, unmangled
     assert len(msg) < 300 and refused.value.exit_code == 3
+
+    # A missing package is named as such, not as a bug in the plugin's code.
+    with pytest.raises(PluginError) as needy:
+        pyapi.make_curriculum("needy", space=([0.0, 0.0], [1.0, 1.0]))
+    msg = needy.value.message
+    assert "needs 'sprl_no_such_package_xyz'" in msg and "dist-n" in msg, msg
+    assert "fault in the plugin's code" not in msg and needy.value.exit_code == 4
+
+
+def test_reason_survives_a_message_that_fails_to_render_and_bounds_a_huge_one():
+    from sprlcli.errors import reason
+
+    class Unprintable(Exception):
+        def __str__(self):
+            raise RuntimeError("no")
+
+    assert reason(Unprintable()) == "Unprintable"
+    huge = reason(ValueError("word " * 10**6))
+    assert len(huge) == 200 and huge.endswith("...")

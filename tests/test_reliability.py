@@ -427,7 +427,7 @@ def test_a_run_started_on_a_gpu_resumes_on_this_cpu_with_device(run_copy, sprl):
 
     cfg_path = run_copy / "config.yaml"
     data = yaml.safe_load(cfg_path.read_text())
-    data["train"]["device"] = "cuda:7"
+    data["train"]["device"] = "cuda:999"
     cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
     _unfinish(run_copy)
     before = _tree(run_copy)
@@ -440,7 +440,7 @@ def test_a_run_started_on_a_gpu_resumes_on_this_cpu_with_device(run_copy, sprl):
     assert res.returncode == 0, res.stderr
     assert (run_copy / "COMPLETE").exists()
     saved = yaml.safe_load(cfg_path.read_text())
-    assert saved["train"]["device"] == "cuda:7" and saved["train"]["iterations"] == 3
+    assert saved["train"]["device"] == "cuda:999" and saved["train"]["iterations"] == 3
     resume = json.loads((run_copy / "meta.json").read_text())["resumes"][-1]
     assert resume["device"] == "cpu" and resume["from_iteration"] == 2
 
@@ -549,6 +549,7 @@ def test_reproduce_records_its_resumes_in_meta_json(run_copy):
     assert res["status"] == "complete" and res["resumed"], res
     resumes = json.loads((run_copy / "meta.json").read_text())["resumes"]
     assert [(r["command"], r["from_iteration"]) for r in resumes] == [(["sprl", "reproduce"], 1)]
+    assert resumes[-1]["device"] == "cpu"
 
 
 def test_point_mass_noise_generator_is_checkpointed(run_copy):

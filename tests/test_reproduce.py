@@ -376,3 +376,77 @@ def test_context_figures_of_many_weighted_points_stay_small(tmp_path):
     pdf = (tmp_path / "small.pdf").read_bytes()
     assert b"/Subtype /Image" not in pdf  # few points: drawn as vector markers
     assert b"/Subtype /Image" in (tmp_path / "big.pdf").read_bytes()
+
+
+# --------------------------------------------------------------------------- launchers and signals
+
+
+def test_sigterm_under_the_ray_launcher_cancels_its_tasks_like_ctrl_c(monkeypatch, tmp_path):
+    """ray.init replaces SIGTERM's handler with sys.exit; the launcher puts sprl's back, so a
+    SIGTERM cancels the tasks and stops as Ctrl-C does (exit 130), and stays graceful after."""
+    import types
+
+    from sprlcli import launch
+    from sprlcli.__main__ import _terminate_as_interrupt
+
+    calls: list[str] = []
+    ray = types.ModuleType("ray")
+    ray.is_initialized = lambda: False  # type: ignore[attr-defined]
+    ray.init = lambda **kw: signal.signal(signal.SIGTERM, lambda s, f: sys.exit(s))  # type: ignore[attr-defined]
+
+    def wait(pending, num_returns, timeout):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(2.0)  # the handler runs here
+        return [], pending
+
+    ray.remote = lambda **kw: lambda fn: types.SimpleNamespace(remote=lambda t: t["run_id"])  # type: ignore[attr-defined]
+    ray.wait = wait  # type: ignore[attr-defined]
+    ray.cancel = lambda ref, force: calls.append(ref)  # type: ignore[attr-defined]
+    ray.shutdown = lambda: calls.append("shutdown")  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "ray", ray)
+    config = {"train": {"steps_per_iteration": 8}}
+    before = signal.signal(signal.SIGTERM, _terminate_as_interrupt)
+    try:
+        with pytest.raises(launch.LaunchInterrupted):
+            launch.launch_ray([launch.Task("a", str(tmp_path / "a"), config, 16)], jobs=1)
+        assert signal.getsignal(signal.SIGTERM) is _terminate_as_interrupt
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    assert calls == ["a", "shutdown"]
+
+
+WORKER_CHILD_SIGNALS = """
+import signal, subprocess, sys
+from sprlcli import launch
+
+class Conn:  # one task, then the launcher's None
+    def __init__(self):
+        self.queue, self.sent = [{"run_id": "a"}, None], []
+    def recv(self):
+        return self.queue.pop(0)
+    def poll(self):
+        return False
+    def send(self, value):
+        self.sent.append(value)
+
+def run(task, stop):
+    probe = (
+        "import signal; print(signal.getsignal(signal.SIGTERM) is signal.SIG_DFL, "
+        "signal.getsignal(signal.SIGINT) is signal.default_int_handler)"
+    )
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True).stdout
+
+conn = Conn()
+launch._worker_main(conn, run)
+print(signal.getsignal(signal.SIGTERM) is launch._ignore_signal, conn.sent[0].strip())
+"""
+
+
+def test_a_worker_ignores_signals_but_the_programs_it_starts_do_not():
+    """SIG_IGN would survive exec: a program a run starts could not be terminated."""
+    out = subprocess.run(
+        [sys.executable, "-c", WORKER_CHILD_SIGNALS], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    # The worker has its no-op handler; its child has SIGTERM's default and Python's Ctrl-C.
+    assert out.stdout.split() == ["True", "True", "True"]
