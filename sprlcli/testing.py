@@ -1063,6 +1063,14 @@ def check_agent(
         )
         _require(bool(np.isfinite(values).all()), plugin, "value", "non-finite values")
 
+    def same_actions(loaded: Agent, what: str) -> None:
+        _require(
+            bool(np.allclose(actions, outputs(loaded)[0], rtol=1e-6, atol=1e-7)),
+            plugin,
+            "save / load",
+            f"a fresh agent that loaded {what} predicts other actions",
+        )
+
     with tempfile.TemporaryDirectory() as tmp:
         path = str(Path(tmp) / "agent.zip")
         agent.save(path, include_buffers=True)
@@ -1095,24 +1103,12 @@ def check_agent(
         shutil.move(str(Path(tmp) / "run"), moved)
         third = build(seed + 2)
         third.load(str(moved / "checkpoints" / "iter_00001" / "agent.zip"))
-        actions3, _ = outputs(third)
-        _require(
-            bool(np.allclose(actions, actions3, rtol=1e-6, atol=1e-7)),
-            plugin,
-            "save / load",
-            "a fresh agent that loaded a checkpoint saved with set_checkpoint_store() from a "
-            "moved run folder predicts other actions",
+        same_actions(
+            third, "a checkpoint saved with set_checkpoint_store() from a moved run folder"
         )
         if learn_steps:
             third.learn(learn_steps)
         # What `sprl evaluate` and `sprl watch` do: only the policy, from the final model.
         fourth = build(seed + 3)
         fourth.load_policy(str(Path(tmp) / "final.zip"))
-        actions4, _ = outputs(fourth)
-        _require(
-            bool(np.allclose(actions, actions4, rtol=1e-6, atol=1e-7)),
-            plugin,
-            "save / load",
-            "a fresh agent that loaded the final model (save(include_buffers=False)) with "
-            "load_policy() predicts other actions",
-        )
+        same_actions(fourth, "the final model (save(include_buffers=False)) with load_policy()")
