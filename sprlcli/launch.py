@@ -344,37 +344,31 @@ def _worker_environment() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _interrupts_ignored() -> Iterator[None]:
-    """SIGINT and SIGTERM ignored meanwhile (main thread only; elsewhere signals cannot be
-    set)."""
+def _handlers_restored(*signals: int) -> Iterator[bool]:
+    """The handlers of ``signals`` as they were before the block, whatever it installs (or a
+    library it calls, as ``ray.init`` does for SIGTERM). Yields whether they can be set at
+    all: only the main thread may."""
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield False
         return
-    before: dict[int, Any] = {}
+    before = {sig: signal.getsignal(sig) for sig in signals}
     try:
-        # One at a time inside the try: a signal landing between the two is restored too.
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            before[sig] = signal.getsignal(sig)
-            signal.signal(sig, signal.SIG_IGN)
-        yield
+        yield True
     finally:
-        for signum, handler in before.items():
+        for sig, handler in before.items():
             # None: a handler installed from C, which Python cannot reinstall.
-            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
 
 
 @contextlib.contextmanager
-def _sigterm_kept() -> Iterator[None]:
-    """SIGTERM's handler as it was before the block: ``ray.init`` replaces it with
-    ``sys.exit``, which would skip the cancellation, the "interrupted" line and exit 130."""
-    if threading.current_thread() is not threading.main_thread():
+def _interrupts_ignored() -> Iterator[None]:
+    """SIGINT and SIGTERM ignored meanwhile (main thread only; elsewhere signals cannot be
+    set)."""
+    with _handlers_restored(signal.SIGINT, signal.SIGTERM) as settable:
+        if settable:  # inside the block: a signal landing between the two is restored too
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, signal.SIG_IGN)
         yield
-        return
-    before = signal.getsignal(signal.SIGTERM)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL if before is None else before)
 
 
 @dataclass
@@ -591,7 +585,9 @@ def launch_ray(
             "include_dashboard": False,
             "configure_logging": False,
         }
-        with _sigterm_kept():
+        # ray.init replaces SIGTERM's handler with sys.exit, which would skip the
+        # cancellation below, the "interrupted" line and exit 130.
+        with _handlers_restored(signal.SIGTERM):
             if address:
                 ray.init(address=address, **kwargs)
             else:

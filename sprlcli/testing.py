@@ -1077,13 +1077,8 @@ def check_agent(
         agent.save(str(Path(tmp) / "final.zip"), include_buffers=False)
         other = build(seed + 1)
         other.load(path)
-        actions2, values2 = outputs(other)
-        _require(
-            bool(np.allclose(actions, actions2, rtol=1e-6, atol=1e-7)),
-            plugin,
-            "save / load",
-            "a fresh agent that loaded save() predicts other actions",
-        )
+        same_actions(other, "save()")
+        values2 = outputs(other)[1]
         if values is not None:
             _require(
                 values2 is not None and bool(np.allclose(values, values2, rtol=1e-6, atol=1e-7)),
