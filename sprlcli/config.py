@@ -553,7 +553,9 @@ def resolve_device(device: str, where: str) -> str:
                 f"train.device={device!r} (in {where}), but torch {torch.__version__} sees no "
                 "CUDA device on this machine; use --device cpu (or auto)."
             )
-        if dev.index is not None and dev.index >= count:
+        # Read from the text: torch keeps the index in 8 bits, so cuda:999 has index -25.
+        index = int(device.rsplit(":", 1)[1]) if ":" in device else None
+        if index is not None and index >= count:
             raise ConfigError(
                 f"train.device={device!r} (in {where}), but this machine has {count} CUDA "
                 f"device(s): cuda:0 .. cuda:{count - 1}."

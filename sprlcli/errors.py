@@ -28,6 +28,10 @@ class TrainingDiverged(SprlError):
     """The agent produced NaN or inf (exit 1); the run's last checkpoint stands."""
 
 
+class OutOfMemory(SprlError):
+    """The machine (host or GPU memory) could not hold what a plugin builds (exit 1)."""
+
+
 class UsageError(SprlError):
     """Wrong command-line usage (exit 2)."""
 

@@ -64,6 +64,7 @@ def evaluate_run(
             protocol,
             (seed,),
             episodes or cfg.train.eval_episodes,
+            env_name=cfg.env.name,
         )
         return {
             "run_dir": str(run_dir),

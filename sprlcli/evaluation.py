@@ -9,10 +9,12 @@ return exceeds it (stump tracks' "% mastered", reported in [0, 1]).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
 
+from sprlcli import registry
 from sprlcli.api import EnvPlugin, EvalProtocol
 from sprlcli.contexts import Distribution
 
@@ -77,11 +79,16 @@ def run_episodes(
     contexts: np.ndarray,
     seed: int,
     max_slots: int = MAX_SLOTS,
+    env_name: str | None = None,
 ) -> EvalResult:
-    """One episode per context with ``policy``, in batches of at most ``max_slots`` envs."""
+    """One episode per context with ``policy``, in batches of at most ``max_slots`` envs.
+
+    ``env_name``, the env's registered name, names the plugin if building the batch fails.
+    """
     n = len(contexts)
     slots = max(1, min(n, max_slots))
-    batch = env.make_batch(slots, seed)
+    with registry.building("envs", env_name) if env_name else nullcontext():
+        batch = env.make_batch(slots, seed)
     gamma, horizon = env.gamma, env.horizon
     disc, ret = np.zeros(n), np.zeros(n)
     succ, length = np.zeros(n, dtype=bool), np.zeros(n, dtype=int)
@@ -119,13 +126,15 @@ def evaluate(
     protocol: EvalProtocol,
     rng: np.random.Generator,
     episodes: int | None = None,
+    env_name: str | None = None,
 ) -> EvalResult:
     """Evaluate on the protocol's fixed contexts, or on ``episodes`` samples of ``target``."""
     if protocol.contexts is not None:
         contexts = np.asarray(protocol.contexts, dtype=float)
     else:
         contexts = env.context_space.project(target.sample(episodes or protocol.episodes, rng))
-    result = run_episodes(env, policy, contexts, seed=int(rng.integers(2**31)))
+    seed = int(rng.integers(2**31))
+    result = run_episodes(env, policy, contexts, seed=seed, env_name=env_name)
     result.mastery_threshold = protocol.mastery_threshold
     return result
 
@@ -142,6 +151,7 @@ def evaluate_targets(
     protocol: EvalProtocol,
     seed: Sequence[int],
     episodes: int | None = None,
+    env_name: str | None = None,
 ) -> dict[str, EvalResult]:
     """:func:`evaluate` on each of the env's targets ``names``, in order.
 
@@ -152,7 +162,13 @@ def evaluate_targets(
     targets = env.targets()
     return {
         name: evaluate(
-            env, policy, targets[name], protocol, np.random.default_rng([*seed, j]), episodes
+            env,
+            policy,
+            targets[name],
+            protocol,
+            np.random.default_rng([*seed, j]),
+            episodes,
+            env_name,
         )
         for j, name in enumerate(names)
     }

@@ -31,7 +31,14 @@ from sprlcli.api import (
     EnvPlugin,
     PluginParams,
 )
-from sprlcli.errors import ConfigError, PluginError, SprlError, did_you_mean, reason
+from sprlcli.errors import (
+    ConfigError,
+    OutOfMemory,
+    PluginError,
+    SprlError,
+    did_you_mean,
+    reason,
+)
 
 GROUPS = {kind: f"sprl.{kind}" for kind in PLUGIN_KINDS}
 _NOTICES_SHOWN: dict = {}  # warnings' own bookkeeping of the deprecation notices shown
@@ -190,10 +197,11 @@ def building(kind: str, name: str) -> Iterator[None]:
     """Name the plugin in what fails while a loaded plugin builds (its constructor,
     ``from_params``, an env's ``make_batch``).
 
-    A ``ValueError`` is the plugin refusing its parameters: a ConfigError (exit 3). Any other
-    exception is a fault in the plugin's code: a PluginError (exit 4) that names its entry
-    point and distribution, so the user knows whose code to look at (``--debug`` shows the
-    traceback). sprl's own errors pass through.
+    A ``ValueError`` is the plugin refusing its parameters: a ConfigError (exit 3). Running
+    out of memory (host or GPU) is the machine's limit, not a bug: an OutOfMemory (exit 1)
+    that says so. Any other exception is a fault in the plugin's code: a PluginError (exit 4) that
+    names its entry point and distribution, so the user knows whose code to look at
+    (``--debug`` shows the traceback). sprl's own errors pass through.
     """
     try:
         yield
@@ -211,11 +219,26 @@ def building(kind: str, name: str) -> Iterator[None]:
             "its extras)."
         ) from exc
     except Exception as exc:
+        if out_of_memory(exc):  # the machine's limit, not the plugin's fault
+            raise OutOfMemory(
+                f"{KIND_SINGULAR[kind]} '{name}' ran out of memory while it was being built: "
+                f"{type(exc).__name__}: {reason(exc)}. Free memory, or use fewer envs "
+                "(--n-envs) or another device (--device)."
+            ) from exc
         raise PluginError(
             f"{find(kind, name).describe()} failed while it was being built: "
             f"{type(exc).__name__}: {reason(exc)}. This is a fault in the plugin's "
             "code; rerun with --debug for the traceback."
         ) from exc
+
+
+def out_of_memory(exc: BaseException) -> bool:
+    """Whether ``exc`` is an allocation failure: Python's MemoryError, torch's
+    ``OutOfMemoryError`` (CUDA, by its name, so torch need not be imported), or a library's
+    RuntimeError saying "out of memory" (older torch, MPS, MuJoCo)."""
+    if isinstance(exc, MemoryError) or type(exc).__name__ == "OutOfMemoryError":
+        return True
+    return isinstance(exc, RuntimeError) and "out of memory" in reason(exc).lower()
 
 
 # The env plugins' tables of paper hyperparameters, and the plugin kind their keys name.

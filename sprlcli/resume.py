@@ -56,9 +56,10 @@ def _prepare_locked(
         cfg = cfgmod.resolve(saved, where)
     except ConfigError as exc:
         if device is None and "train.device" in exc.message:
+            here = cfgmod.resolve_device("auto", where)  # cuda where this machine has one
             raise ConfigError(
                 f"{exc.message} To continue the run on this machine, add --device to the "
-                f"resume: `sprl train --resume {run.path} --device cpu`."
+                f"resume: `sprl train --resume {run.path} --device {here}`."
             ) from None
         raise
     if iterations is not None:

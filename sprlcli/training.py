@@ -210,6 +210,7 @@ class Session:
             protocol,
             (self.streams.evaluation, self.iteration),
             self.cfg.train.eval_episodes,
+            env_name=self.cfg.env.name,
         )
         out: dict[str, float] = {}
         for j, (name, res) in enumerate(results.items()):

@@ -61,3 +61,33 @@ def test_batched_and_sequential_agree_in_distribution_with_noise():
     assert batched.metrics()["success_rate"] == pytest.approx(
         single.metrics()["success_rate"], abs=0.1
     )
+
+
+def test_an_env_failing_to_build_its_evaluation_batch_is_named(monkeypatch):
+    """The evaluation batch is built apart from the training one (another size): a plugin
+    failing there is named like one failing at the start of the run (exit 4, its entry point),
+    and running out of memory there says so (exit 1)."""
+    from sprlcli.errors import OutOfMemory, PluginError
+
+    env = pm.PointMassPlugin(pm.PointMassPlugin.Params())
+
+    def broken(n_envs, seed):
+        raise KeyError("slot")
+
+    monkeypatch.setattr(env, "make_batch", broken)
+    with pytest.raises(PluginError) as failed:
+        run_episodes(env, gate_seeking_policy, contexts(3), seed=1, env_name="point_mass")
+    msg = failed.value.message
+    assert "'point_mass'" in msg and "sprl_envs.point_mass" in msg and "KeyError" in msg, msg
+    assert failed.value.exit_code == 4 and isinstance(failed.value.__cause__, KeyError)
+    with pytest.raises(KeyError):  # a library caller that names no env gets the env's error
+        run_episodes(env, gate_seeking_policy, contexts(3), seed=1)
+
+    def too_big(n_envs, seed):
+        raise MemoryError(f"cannot allocate {n_envs} simulators")
+
+    monkeypatch.setattr(env, "make_batch", too_big)
+    with pytest.raises(OutOfMemory) as oom:
+        run_episodes(env, gate_seeking_policy, contexts(3), seed=1, env_name="point_mass")
+    assert oom.value.exit_code == 1 and "ran out of memory" in oom.value.message
+    assert "cannot allocate 3 simulators" in oom.value.message and "--n-envs" in oom.value.message

@@ -278,6 +278,46 @@ def test_a_plugin_failing_while_it_builds_is_named_with_its_distribution(monkeyp
     assert "fault in the plugin's code" not in msg and needy.value.exit_code == 4
 
 
+class OutOfMemoryError(RuntimeError):
+    """Named as torch's (torch.OutOfMemoryError, torch.cuda.OutOfMemoryError)."""
+
+
+class GreedyCurriculum(GoodCurriculum):
+    """A curriculum too big for the machine; ``failure`` is the allocation error it meets."""
+
+    def __init__(self, params, ctx):
+        super().__init__(params, ctx)
+        raise self.failure
+
+
+@pytest.mark.parametrize(
+    "failure",
+    [
+        MemoryError(),
+        OutOfMemoryError("CUDA out of memory. Tried to allocate 20.00 GiB"),
+        RuntimeError("[enforce fail at alloc_cpu.cpp:117] DefaultCPUAllocator: out of memory"),
+    ],
+    ids=["python", "torch", "runtime-error"],
+)
+def test_running_out_of_memory_while_building_is_not_called_a_plugin_bug(
+    monkeypatch, fake_module, failure
+):
+    """An allocation failure is the machine's limit (exit 1), with what to do about it."""
+    import sprlcli.pyapi as pyapi
+    from sprlcli.errors import OutOfMemory
+
+    monkeypatch.setattr(GreedyCurriculum, "failure", failure, raising=False)
+    fake_module.Greedy = GreedyCurriculum
+    _fake_entry_points(monkeypatch, [("greedy", "fake_sprl_plugins:Greedy", "dist-g")])
+    with pytest.raises(OutOfMemory) as oom:
+        pyapi.make_curriculum("greedy", space=([0.0, 0.0], [1.0, 1.0]))
+    msg = oom.value.message
+    assert msg.startswith("curriculum 'greedy' ran out of memory while it was being built")
+    assert type(failure).__name__ in msg and "--n-envs" in msg and "--device" in msg
+    assert "fault in the plugin's code" not in msg and oom.value.exit_code == 1
+    assert oom.value.__cause__ is failure
+
+
 def test_reason_survives_a_message_that_fails_to_render_and_bounds_a_huge_one():
     from sprlcli.errors import reason
 

@@ -415,10 +415,11 @@ def test_duplicate_yaml_keys_and_boolean_ints_are_refused(tmp_path):
 # --------------------------------------------------------------------------- resume edge cases
 
 
-def test_a_run_started_on_a_gpu_resumes_on_this_cpu_with_device(run_copy, sprl):
+def test_a_run_started_on_a_gpu_resumes_on_this_cpu_with_device(run_copy, sprl, monkeypatch):
     """A run whose config names a CUDA device this machine lacks: the resume says to add
-    --device, and with it the run continues here; config.yaml keeps the device it was started
-    on, meta.json records the one used."""
+    --device (one this machine has), and with it the run continues here; config.yaml keeps
+    the device it was started on, meta.json records the one used."""
+    import torch
     import yaml
 
     from sprlcli.errors import ConfigError
@@ -435,6 +436,13 @@ def test_a_run_started_on_a_gpu_resumes_on_this_cpu_with_device(run_copy, sprl):
         prepare_resume(run_copy, None, ["test"])
     assert f"sprl train --resume {run_copy} --device cpu" in refused.value.message
     assert _tree(run_copy) == before  # nothing written
+    with monkeypatch.context() as gpu_here:  # a machine with one GPU: the hint says cuda
+        gpu_here.setattr(torch.cuda, "is_available", lambda: True)
+        gpu_here.setattr(torch.cuda, "device_count", lambda: 1)
+        with pytest.raises(ConfigError) as on_gpu:
+            prepare_resume(run_copy, None, ["test"])
+    assert f"sprl train --resume {run_copy} --device cuda`" in on_gpu.value.message
+    assert "cuda:0 .. cuda:0" in on_gpu.value.message
 
     res = sprl("train", "--resume", str(run_copy), "--device", "cpu", "--iterations", "3")
     assert res.returncode == 0, res.stderr
