@@ -83,9 +83,11 @@ RNGState: TypeAlias = "Mapping[str, object] | Sequence[Mapping[str, object]] | N
 # pydantic's BaseModel has Any in its own signatures (``__init__(**data: Any)``), which every
 # subclass inherits; the flag cannot be met at the class statement.
 class PluginParams(BaseModel):  # type: ignore[explicit-any]
-    """Base of every plugin's parameter model: unknown keys are errors, not silently ignored."""
+    """Base of every plugin's parameter model: unknown keys are errors, not silently ignored,
+    and so are NaN and inf (a NaN threshold fails every comparison: a curriculum that never
+    moves). A plugin that means inf overrides ``model_config``."""
 
-    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------------- episodes

@@ -255,7 +255,9 @@ def barycenter(
             "--n", help="Barycenter particles (default: those of the heaviest input).", min=1
         ),
     ] = None,
-    seed: Annotated[int, typer.Option(help="Seed for drawing the --n initial particles.")] = 0,
+    seed: Annotated[
+        int, typer.Option(min=0, help="Seed for drawing the --n initial particles.")
+    ] = 0,
     backend: Annotated[
         str, typer.Option(help="OT backend: auto, sinkhorn (GeomLoss) or exact (POT).")
     ] = "auto",

@@ -258,6 +258,7 @@ def train(
         for note in run.notes:
             err.print(Text(f"note: {note}"), soft_wrap=True)
         if session is None:
+            run.unlock()  # nothing to train; in-process callers may open the run again
             err.print(f"{run.path} is already complete.")
             if json_out:
                 emit(json.dumps({"run_dir": str(run.path), "final": _final_from_csv(run)}))
@@ -349,7 +350,7 @@ def evaluate(
         int | None,
         typer.Option(min=1, help="Episodes per target. \\[default: the run's train.eval_episodes]"),
     ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the evaluation contexts.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the evaluation contexts.")] = 0,
     target: Annotated[
         str | None,
         typer.Option(

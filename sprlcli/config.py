@@ -567,3 +567,35 @@ def resolve_device(device: str, where: str) -> str:
 
 def to_yaml(cfg: RunConfig) -> str:
     return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+
+
+def trained_settings(cfg: RunConfig) -> dict[str, Any]:
+    """What a run's checkpoints were trained with, as a resume compares it to config.yaml:
+    the resolved config without what a resume may change (``train.iterations``, extended by
+    ``--iterations``; ``train.device``, by ``--device``) and without where metrics are
+    mirrored (``train.loggers``), which changes no result."""
+    data = cfg.model_dump(mode="json")
+    for key in ("iterations", "device", "loggers"):
+        data["train"].pop(key, None)
+    return data
+
+
+def settings_drift(trained: Mapping[str, Any], now: Mapping[str, Any]) -> list[str]:
+    """``key: trained -> now`` for each dotted key of ``trained`` that ``now`` lacks or sets
+    otherwise. Keys only ``now`` has are fields added since the run was trained: not drift."""
+
+    def flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            if isinstance(v, Mapping):  # an empty one has nothing to compare
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+
+    old, new = flat(trained), flat(now)
+    return [
+        f"{k}: {excerpt(v)} -> {excerpt(new[k]) if k in new else '(missing)'}"
+        for k, v in old.items()
+        if k not in new or new[k] != v
+    ]

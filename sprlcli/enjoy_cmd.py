@@ -30,7 +30,7 @@ def enjoy(
         typer.Option(help="Draw the contexts from this named target. \\[default: the run's]"),
     ] = None,
     episodes: Annotated[int, typer.Option(min=1, help="Episodes to play.")] = 1,
-    seed: Annotated[int, typer.Option(help="Seed of the contexts and the env.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the contexts and the env.")] = 0,
     frame_skip: Annotated[
         int,
         typer.Option(min=1, help="Record every K-th step (and the last): shorter, smaller videos."),

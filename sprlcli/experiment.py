@@ -141,8 +141,9 @@ def plan(
     if added or claims:
         spec = benchmark.extend_spec(spec, added, claims or [])
     profile_of(spec, profile)
-    seed_list = parse_seeds(seeds) if seeds else None
-    only_list = parse_only(only, spec, profile) if only else None
+    # "" is a value (an unset shell variable, most often), not "every seed / curriculum".
+    seed_list = parse_seeds(seeds) if seeds is not None else None
+    only_list = parse_only(only, spec, profile) if only is not None else None
     runs = expand(spec, profile, seed_list, only_list)
     folder = ExperimentDir(Path(out_dir) if out_dir else default_folder(spec.name, profile))
     folder.check_usable()
@@ -271,7 +272,17 @@ class ExperimentDir:
                         f"--out {self.path}: {folder} exists and is not a folder; give a folder "
                         "for the experiment."
                     )
-                return
+                break
+        if self.path.is_dir() and not self.is_experiment:
+            # Only a lock file may be there already (a first attempt stopped before planning).
+            others = sorted(p.name for p in self.path.iterdir() if p.name != LOCK_FILE)
+            if others:
+                raise ConfigError(
+                    f"--out {self.path} already exists and is not a sprl reproduce folder (it "
+                    f"has no {EXPERIMENT_FILE}; it holds e.g. '{others[0]}'). sprl reproduce "
+                    "writes its report, tables and runs into the folder, so nothing was "
+                    "changed: give a new or empty folder."
+                )
 
     @contextlib.contextmanager
     def lock(self) -> Iterator[None]:

@@ -177,8 +177,8 @@ def _wandb(run_path: Path, config: dict[str, Any]) -> Any:
         raise ConfigError(
             f"W&B could not start a run for {run_path} ({type(exc).__name__}: {exc}). Log in "
             "with `wandb login` or set WANDB_API_KEY, or log offline with WANDB_MODE=offline "
-            "(then `wandb sync`). Nothing was trained: once W&B works, run the same command "
-            "with --overwrite."
+            "(then `wandb sync`). Nothing was trained (a new run's folder is removed again): "
+            "once W&B works, run the same command again."
         ) from None
 
     class _WandbOutputFormat(KVWriter):

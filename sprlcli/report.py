@@ -227,9 +227,18 @@ def rank_rows(rows: list[Row], metric: str) -> None:
 
 def _run_final(run: RunRecord, metric: str, last: int) -> float | None:
     try:
-        return final_value(run.rows, metric, last)
+        value = final_value(run.rows, metric, last)
     except ValueError as exc:
         raise ConfigError(f"{run.path / 'metrics.csv'}: {exc}.") from None
+    if value is None and run.complete:
+        # A complete run was evaluated at its end: dropping it would quietly change the seed
+        # count, and a claim it decided could flip.
+        raise ConfigError(
+            f"{run.path / 'metrics.csv'} has no {metric} value, but the run is complete: the "
+            "file is missing, emptied or lacks the column. `sprl train --resume "
+            f"{run.path}` writes it again from the run's last checkpoint."
+        )
+    return value
 
 
 def _finals_for(

@@ -73,13 +73,34 @@ def _prepare_locked(
             f"{run.notes[-1] if run.notes else 'checkpoints/LATEST is broken.'} Nothing was "
             f"changed. Start the run again with `sprl train ... --out {run.path} --overwrite`."
         )
-    done = run.load_state(ckpt)["iteration"] if ckpt is not None else 0
+    state = run.load_state(ckpt) if ckpt is not None else None
+    done = state["iteration"] if state is not None else 0
+    if ckpt is not None and state is not None and state.get("settings") is not None:
+        # (older checkpoints lack "settings")
+        drift = cfgmod.settings_drift(state["settings"], cfgmod.trained_settings(cfg))
+        if drift:
+            shown = "; ".join(drift[:4]) + (
+                f"; and {len(drift) - 4} more" if len(drift) > 4 else ""
+            )
+            raise ConfigError(
+                f"{run.config_path} is not the config this run's checkpoint {ckpt.name} was "
+                f"trained with ({shown}): it was edited or cut short since sprl wrote it. "
+                "Nothing was changed. Put the trained values back, or start a new run with "
+                "the new config."
+            )
     if cfg.train.iterations < done:
         raise ConfigError(
             f"{run.path} has {done} finished iterations; --iterations {cfg.train.iterations} "
             "would shorten it. Give at least as many iterations as are done."
         )
     if run.is_complete and done == cfg.train.iterations:
+        # Nothing to train, but the checkpoint is the truth: a metrics.csv deleted or emptied
+        # since the run completed is written again from it.
+        if state is not None and run.repair_metrics(state["rows"]):
+            run.notes.append(
+                f"{run.path / 'metrics.csv'} did not hold the run's metrics; it "
+                "was written again from the last checkpoint."
+            )
         return run, cfg, None
     session = Session.build(cfg)
     session.restore(run)

@@ -159,6 +159,7 @@ class RunDir:
         # Things worth telling the user (e.g. a LATEST that had to be ignored), once each.
         self.notes: list[str] = []
         self._lock_fd: int | None = None
+        self._made_folder = False  # create() made the folder itself (discard() removes it)
         self._metrics_lines = LineCache()
         self._update_lines = LineCache()
 
@@ -210,8 +211,10 @@ class RunDir:
         """
         path = Path(path)
         cls.check_free(path, overwrite)
+        made = not path.exists()
         path.mkdir(parents=True, exist_ok=True)
         run = cls(path)
+        run._made_folder = made
         if lock:
             run.lock()
             cls.check_free(path, overwrite)  # again: another process may have got here first
@@ -251,6 +254,14 @@ class RunDir:
         atomic_write(self.meta_path, json.dumps(meta, indent=2))
         return self
 
+    def discard(self) -> None:
+        """Remove what a new run wrote before it trained anything (a logger that could not
+        start), so that the same command can simply be run again: the folder's contents,
+        and the folder itself if :meth:`create` made it."""
+        _clear(self.path)
+        if self._made_folder:
+            self.path.rmdir()
+
     @classmethod
     def open(cls, path: Path) -> RunDir:
         run = cls(Path(path))
@@ -266,7 +277,22 @@ class RunDir:
                 f"{self.config_path} is empty; a run's config.yaml holds the resolved config "
                 "that `sprl train` wrote. Start the run again with --overwrite."
             )
-        return validate(raw, str(self.config_path))
+        cfg = validate(raw, str(self.config_path))
+        # sprl train writes the resolved config, which sets every field; one left to its
+        # None default means the file was cut short or edited (it would train another run).
+        unset = [
+            f"{section}.{key}"
+            for section in ("env", "agent", "curriculum", "train")
+            for key, value in getattr(cfg, section)
+            if value is None
+        ]
+        if unset:
+            raise ConfigError(
+                f"{self.config_path} does not set {', '.join(unset)}, which the config that "
+                "`sprl train` writes always sets: the file was cut short or edited. Put the "
+                "run's config back, or start the run again with --overwrite."
+            )
+        return cfg
 
     def write_config(self, cfg: RunConfig) -> None:
         """Store the resolved config (a new run, or a resume that extends it)."""
@@ -393,6 +419,23 @@ class RunDir:
     # -- metrics --------------------------------------------------------------------------------
 
     def write_metrics(self, rows: list[dict[str, Any]]) -> None:
+        atomic_write(self.path / "metrics.csv", self._metrics_text(rows), durable=False)
+
+    def repair_metrics(self, rows: list[dict[str, Any]]) -> bool:
+        """Rewrite metrics.csv from ``rows`` (a checkpoint's) where it does not hold them,
+        e.g. deleted or emptied after the run completed; True if it was rewritten. A file
+        that holds them is left untouched (its modification time dates a report's inputs)."""
+        path = self.path / "metrics.csv"
+        text = self._metrics_text(rows)
+        try:
+            if path.read_bytes() == text.encode("utf-8"):  # bytes: csv writes \r\n
+                return False
+        except OSError:
+            pass  # missing or unreadable: rewritten
+        atomic_write(path, text, durable=False)
+        return True
+
+    def _metrics_text(self, rows: list[dict[str, Any]]) -> str:
         fields: list[str] = []
         seen: set[str] = set()
         for row in rows:
@@ -409,8 +452,7 @@ class RunDir:
         header = io.StringIO()
         csv.writer(header).writerow(fields)
         lines = self._metrics_lines.lines(rows, fmt, context=tuple(fields))
-        text = header.getvalue() + "".join(lines)
-        atomic_write(self.path / "metrics.csv", text, durable=False)
+        return header.getvalue() + "".join(lines)
 
     def read_metrics(self) -> list[dict[str, str]]:
         path = self.path / "metrics.csv"

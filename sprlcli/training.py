@@ -33,7 +33,7 @@ from sprlcli.api import (
     CurriculumContext,
     EnvPlugin,
 )
-from sprlcli.config import RunConfig
+from sprlcli.config import RunConfig, trained_settings
 from sprlcli.errors import ConfigError, Interrupted, reason
 from sprlcli.evaluation import evaluate_targets, target_names
 from sprlcli.runs import RunDir, save_snapshot_npz
@@ -174,6 +174,9 @@ class Session:
             "env_steps": self.vec.total_steps,
             # The env's own noise generator (point-mass substeps); None for envs without one.
             "env_rng": getattr(self.vec.batch, "rng_state", lambda: None)(),
+            # What these weights were trained with: a resume refuses a config.yaml that
+            # has since been truncated or edited into another run.
+            "settings": trained_settings(self.cfg),
         }
 
     def restore(self, run: RunDir) -> bool:
@@ -400,9 +403,14 @@ def train(
     callback = _StepCallback(lambda n: emit("steps", {"n": n})) if on_event else None
     logger = None
     try:
-        logger = RunLogger.open(
-            t.loggers, run.path, cfg.model_dump(mode="json"), session.vec.total_steps
-        )
+        try:
+            logger = RunLogger.open(
+                t.loggers, run.path, cfg.model_dump(mode="json"), session.vec.total_steps
+            )
+        except ConfigError:
+            if not resume and session.iteration == 0:  # nothing trained: nothing to keep
+                run.discard()
+            raise
         if logger is not None:
             session.agent.set_logger(logger.sb3)
         while session.iteration < t.iterations:

@@ -462,6 +462,46 @@ def test_a_run_started_on_a_gpu_resumes_on_this_cpu_with_device(run_copy, sprl, 
     assert comparable(cpu) != comparable(_tiny_cfg(3))
 
 
+def test_a_cut_short_or_edited_config_is_not_resumed_with_defaults(run_copy, capsys, monkeypatch):
+    """config.yaml cut short (a full disk, a bad copy) would fill the lost keys with defaults:
+    another run on the same weights (16x the steps per iteration). It is refused, naming the
+    keys; so is an edit that changes what the checkpoint was trained with. Editing where
+    metrics are mirrored is not such a change."""
+    import yaml
+
+    from sprlcli.errors import ConfigError
+    from sprlcli.resume import prepare_resume
+
+    cfg_path = run_copy / "config.yaml"
+    whole = cfg_path.read_text()
+    _unfinish(run_copy)
+    cut = whole[: whole.index("train:") + len("train:\n  seed: 0\n")]
+    cfg_path.write_text(cut)
+    before = _tree(run_copy)
+    code, err = _main(capsys, monkeypatch, "train", "--resume", str(run_copy))
+    assert code == 3 and "does not set train.steps_per_iteration" in err and "cut short" in err
+    assert _tree(run_copy) == before
+    code, err = _main(capsys, monkeypatch, "evaluate", str(run_copy))  # not "unexpected"
+    assert code == 3 and "does not set train.steps_per_iteration" in err, err
+
+    data = yaml.safe_load(whole)
+    data["train"]["steps_per_iteration"] = 4096
+    data["agent"]["params"]["n_epochs"] = 3
+    cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    with pytest.raises(ConfigError) as edited:
+        prepare_resume(run_copy, None, ["test"])
+    msg = edited.value.message
+    assert "is not the config this run's checkpoint iter_00002 was trained with" in msg
+    assert "train.steps_per_iteration: 512 -> 4096" in msg and "n_epochs" in msg, msg
+
+    data = yaml.safe_load(whole)
+    data["train"]["loggers"] = ["csv", "tensorboard"]
+    cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    run, cfg, session = prepare_resume(run_copy, 3, ["test"])
+    run.unlock()
+    assert session is not None and cfg.train.loggers == ["csv", "tensorboard"]
+
+
 def test_dangling_latest_falls_back_to_the_newest_whole_checkpoint(run_copy):
     from sprlcli.resume import prepare_resume
 
@@ -645,6 +685,41 @@ def _experiment(tmp: Path, metrics: bytes, run_path: str = "runs/mu1/default/see
     return exp
 
 
+def test_a_complete_run_without_its_metric_is_named_not_dropped(
+    tmp_path, capsys, monkeypatch, run_copy
+):
+    """A complete run whose metrics.csv was emptied or deleted: the report names the file
+    (dropping the run would change the seed count and could flip a claim), and the run's
+    resume writes the file again from its last checkpoint, touching nothing when it is whole."""
+    exp = _experiment(tmp_path, b"iteration,eval_discounted_return\n1,\n2,\n")
+    (exp / "runs" / "mu1" / "default" / "seed0" / "COMPLETE").write_text("")
+    code, err = _main(capsys, monkeypatch, "report", str(exp), "--no-plots")
+    assert code == 3, err
+    assert "metrics.csv has no eval_discounted_return value, but the run is complete" in err
+    assert "sprl train --resume" in err and "Traceback" not in err
+
+    metrics = run_copy / "metrics.csv"
+    whole = metrics.read_bytes()
+    for damage in (lambda: metrics.write_bytes(b""), metrics.unlink):
+        damage()
+        code, err = _main(capsys, monkeypatch, "train", "--resume", str(run_copy))
+        assert code == 0 and "written again from the last checkpoint" in err, err
+        assert metrics.read_bytes() == whole
+    before = _tree(run_copy)
+    code, err = _main(capsys, monkeypatch, "train", "--resume", str(run_copy))
+    assert code == 0 and "already complete" in err and "written again" not in err
+    assert _tree(run_copy) == before
+
+
+def _users_folder(tmp: Path) -> Path:
+    """A folder with the user's own results.csv and notes: not sprl's to write into."""
+    folder = tmp / "mine"
+    folder.mkdir()
+    (folder / "results.csv").write_text("MINE\n")
+    (folder / "report.md").write_text("notes\n")
+    return folder
+
+
 def _spec(tmp: Path) -> str:
     path = tmp / "tiny.yaml"
     path.write_text(yaml.safe_dump(TINY_SPEC, sort_keys=False))
@@ -778,6 +853,33 @@ BAD_INPUTS = [
         "--seeds",
     ),
     ("--only ,", lambda t, r: ["reproduce", _spec(t), "--only", ",", "--dry-run"], 2, "--only"),
+    # An unset shell variable: "" must not mean "every curriculum / seed".
+    ("--only ''", lambda t, r: ["reproduce", _spec(t), "--only", "", "--dry-run"], 2, "--only"),
+    (
+        "--seeds ''",
+        lambda t, r: ["reproduce", _spec(t), "--seeds", "", "--dry-run"],
+        3,
+        "names no seed",
+    ),
+    (
+        "reproduce --out a folder of the user's",
+        lambda t, r: ["reproduce", _spec(t), "--out", str(_users_folder(t))],
+        3,
+        "is not a sprl reproduce folder",
+    ),
+    (
+        "reproduce --out a train run",
+        lambda t, r: ["reproduce", _spec(t), "--out", str(r), "--dry-run"],
+        3,
+        "no experiment.json; it holds e.g. 'COMPLETE'",
+    ),
+    ("evaluate --seed -1", lambda t, r: ["evaluate", str(r), "--seed", "-1"], 2, "--seed"),
+    (
+        "curriculum delta=nan",
+        lambda t, r: _train(t, "--curriculum", "wb_sprl", "--set", "curriculum.delta=nan"),
+        3,
+        "finite number",
+    ),
     (
         "binary metrics.csv",
         lambda t, r: ["report", str(_experiment(t, b"\x00\xff\x00binary")), "--no-plots"],

@@ -135,6 +135,39 @@ def test_missing_logger_package_is_exit_3_before_anything_is_written(tmp_path, c
     assert not run.exists()
 
 
+def test_wandb_that_cannot_start_leaves_no_folder_and_the_same_command_works(
+    tmp_path, capfd, monkeypatch
+):
+    """W&B failing to start (not logged in, no network) is found only once the run folder
+    exists: the folder goes again, so the user's retry is the same command, not --overwrite."""
+    wandb = pytest.importorskip("wandb")
+    for var in ("WANDB_DIR", "WANDB_CACHE_DIR", "WANDB_CONFIG_DIR", "WANDB_DATA_DIR"):
+        monkeypatch.setenv(var, str(tmp_path / var.lower()))
+
+    def not_logged_in(**kwargs):
+        raise wandb.errors.UsageError("api_key not configured (no-tty)")
+
+    monkeypatch.setattr(wandb, "init", not_logged_in)
+    run = tmp_path / "run"
+    args = ["train", *TINY, "--iterations", "1", "--logger", "wandb", "--out", str(run)]
+    code, _, err = cli(capfd, *args)
+    assert code == 3 and "W&B could not start a run" in err and "api_key" in err, err
+    assert "run the same command again" in err and "Traceback" not in err
+    assert not run.exists()
+    kept = tmp_path / "kept"  # an empty folder the user made stays, emptied
+    kept.mkdir()
+    code, _, err = cli(capfd, *args[:-1], str(kept))
+    assert code == 3 and kept.is_dir() and not any(kept.iterdir())
+
+    monkeypatch.undo()  # W&B works again (offline): the same command now trains
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    for var in ("WANDB_DIR", "WANDB_CACHE_DIR", "WANDB_CONFIG_DIR", "WANDB_DATA_DIR"):
+        monkeypatch.setenv(var, str(tmp_path / var.lower()))
+    code, _, err = cli(capfd, *args)
+    assert code == 0, err
+    assert (run / "COMPLETE").exists()
+
+
 def run_sprl_python(code: str):
     import subprocess
 
