@@ -39,6 +39,10 @@ MAX_PARTICLES = 10**7
 W2_MODES = ("plan", "debiased", "none")
 
 
+# More OpenMP threads than this crash inside the runtime (a segfault, not an error).
+MAX_THREADS = 1024
+
+
 def _is_float(token: str) -> bool:
     try:
         float(token)
@@ -277,13 +281,16 @@ def barycenter(
         ),
     ] = "plan",
     threads: Annotated[
-        int, typer.Option(help="CPU threads of torch and KeOps (Sinkhorn).", min=1)
+        int,
+        typer.Option(help="CPU threads of torch and KeOps (Sinkhorn).", min=1, max=MAX_THREADS),
     ] = 1,
 ) -> None:
     """Weighted W2 barycenter of particle sets (e.g. two runs' curriculum snapshots)."""
     t0 = time.perf_counter()
     if w2 not in W2_MODES:
         raise UsageError(f"--w2 must be one of {', '.join(W2_MODES)}, got {w2!r}.")
+    if not math.isfinite(blur):  # typer's range check lets inf through
+        raise UsageError(f"--blur must be a finite number of data units, got {blur}.")
     inputs, weights = split_inputs_and_weights(inputs, weights)
     if len(inputs) < 2:
         raise UsageError(f"barycenter needs at least two input files, got {len(inputs)}.")

@@ -107,6 +107,8 @@ def _plugin_names(kind: str) -> str:
 # Defaults of sprlcli.config.TrainSection, repeated for help texts (cli.py does not import the
 # config module at start-up; tests/test_watching.py checks that the two agree).
 HELP_DEFAULTS = {"seed": 0, "iterations": 200, "eval_every": 5, "checkpoint_every": 1}
+# More evaluation episodes than this hold more results than a laptop has memory for.
+MAX_EVAL_EPISODES = 1_000_000
 
 
 @app.command()
@@ -348,7 +350,11 @@ def evaluate(
     run_dir: Annotated[Path, typer.Argument(help="A run directory written by sprl train.")],
     episodes: Annotated[
         int | None,
-        typer.Option(min=1, help="Episodes per target. \\[default: the run's train.eval_episodes]"),
+        typer.Option(
+            min=1,
+            max=MAX_EVAL_EPISODES,
+            help="Episodes per target. \\[default: the run's train.eval_episodes]",
+        ),
     ] = None,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the evaluation contexts.")] = 0,
     target: Annotated[
@@ -579,14 +585,15 @@ def render(
         typer.Option("--set", help="Env parameter PATH=VALUE (nested ones dotted; repeatable)."),
     ] = None,
     title: Annotated[str, typer.Option(help="Figure title.")] = "",
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing --out file.")] = False,
 ) -> None:
     """Draw an env (and contexts, e.g. a run's curriculum snapshot) to a PNG."""
     from sprlcli import config as cfgmod
+    from sprlcli.particles_io import check_writable
 
     if out_path.suffix.lower() != ".png":
         raise ConfigError(f"--out {out_path}: sprl render writes PNG files (use a .png name).")
-    if not out_path.parent.is_dir():
-        raise ConfigError(f"--out {out_path}: the folder {out_path.parent} does not exist.")
+    check_writable(out_path, "--out", overwrite)
     env_cls = registry.load("envs", env)
     raw: dict[str, Any] = {}
     for item in set_ or []:

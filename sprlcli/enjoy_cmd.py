@@ -36,13 +36,16 @@ def enjoy(
         typer.Option(min=1, help="Record every K-th step (and the last): shorter, smaller videos."),
     ] = 1,
     json_out: Annotated[bool, typer.Option("--json", help="Print the episodes as JSON.")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing --video file.")] = False,
 ) -> None:
     """Watch a run's policy act: write a video and print each episode's return and success."""
     from sprlcli.output import emit
+    from sprlcli.particles_io import check_writable
     from sprlcli.video import VideoWriter, check_video_path
     from sprlcli.watch import episode_contexts, load_policy, make_render_env, play
 
     check_video_path(video)  # before the (slow) agent load
+    check_writable(video, "--video", overwrite)
     policy = load_policy(run_dir, checkpoint)
     try:
         contexts = episode_contexts(policy, context, target, episodes, seed)

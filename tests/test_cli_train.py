@@ -284,6 +284,12 @@ def test_render_draws_a_run_snapshot(sprl, tmp_path):
     )
     assert res.returncode == 0, res.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    drawn = png.read_bytes()
+    again = sprl("render", "point_mass", "--out", str(png))  # not replaced without --overwrite
+    assert again.returncode == 3 and "already exists; pass --overwrite" in again.stderr
+    assert png.read_bytes() == drawn
+    assert sprl("render", "point_mass", "--out", str(png), "--overwrite").returncode == 0
+    assert png.read_bytes() != drawn  # no contexts drawn this time
     wrong = sprl("render", "point_mass", "--out", str(tmp_path / "w.png"), "--context", "1")
     assert wrong.returncode == 3 and "2-D contexts" in wrong.stderr
     assert not (tmp_path / "w.png").exists()

@@ -87,8 +87,19 @@ def test_enjoy_context_checkpoint_json_and_errors(runs, tmp_path, capfd):
         (["--checkpoint", "7"], 3, "kept: 1"),
     ]
     for extra, exit_code, message in bad:
-        code, _, err = sprl_main(capfd, "enjoy", runs["point_mass"], "--video", video, *extra)
+        code, _, err = sprl_main(
+            capfd, "enjoy", runs["point_mass"], "--video", video, "--overwrite", *extra
+        )
         assert code == exit_code and message in err, err
+    # The video written above is not replaced without --overwrite; a folder is no file name.
+    written = video.read_bytes()
+    code, _, err = sprl_main(capfd, "enjoy", runs["point_mass"], "--video", video)
+    assert code == 3 and "already exists; pass --overwrite" in err, err
+    assert video.read_bytes() == written
+    (tmp_path / "dir.gif").mkdir()
+    code, _, err = sprl_main(capfd, "enjoy", runs["point_mass"], "--video", tmp_path / "dir.gif")
+    assert code == 3 and "is a directory" in err, err
+    (tmp_path / "dir.gif").rmdir()
     code, _, err = sprl_main(capfd, "enjoy", runs["point_mass"], "--video", tmp_path / "a.avi")
     assert code == 3 and ".gif or .mp4" in err
     assert not (tmp_path / "a.avi").exists()

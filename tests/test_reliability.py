@@ -662,6 +662,14 @@ def _barycenter(tmp: Path, bad: Path, *extra: str) -> list[str]:
     return ["barycenter", str(bad), str(good), *out, *rest]
 
 
+def _valid_npy(tmp: Path) -> Path:
+    import numpy as np
+
+    path = tmp / "other.npy"
+    np.save(path, np.random.default_rng(1).normal(size=(4, 2)))
+    return path
+
+
 def _truncated_npy(tmp: Path) -> Path:
     import numpy as np
 
@@ -874,6 +882,24 @@ BAD_INPUTS = [
         "no experiment.json; it holds e.g. 'COMPLETE'",
     ),
     ("evaluate --seed -1", lambda t, r: ["evaluate", str(r), "--seed", "-1"], 2, "--seed"),
+    (
+        "barycenter --blur inf",
+        lambda t, r: _barycenter(t, _valid_npy(t), "--blur", "inf"),
+        2,
+        "--blur",
+    ),
+    (
+        "barycenter --threads 100000",
+        lambda t, r: _barycenter(t, _valid_npy(t), "--threads", "100000"),
+        2,
+        "--threads",
+    ),
+    (
+        "evaluate --episodes 1e11",
+        lambda t, r: ["evaluate", str(r), "--episodes", "100000000000"],
+        2,
+        "--episodes",
+    ),
     (
         "curriculum delta=nan",
         lambda t, r: _train(t, "--curriculum", "wb_sprl", "--set", "curriculum.delta=nan"),
