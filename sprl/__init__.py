@@ -29,6 +29,9 @@ _EXPORTS = {
     "EpisodeRecord": "sprlcli.api",
     "EpisodeBatch": "sprlcli.api",
     "SprlError": "sprlcli.errors",
+    "ConfigError": "sprlcli.errors",
+    "PluginError": "sprlcli.errors",
+    "OutOfMemory": "sprlcli.errors",
 }
 
 __all__ = [
@@ -45,13 +48,16 @@ __all__ = [
     "EpisodeRecord",
     "EpisodeBatch",
     "SprlError",
+    "ConfigError",
+    "PluginError",
+    "OutOfMemory",
 ]
 assert set(__all__[1:]) == set(_EXPORTS)
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time __getattr__ imports on demand
     from sprlcli.api import EpisodeBatch, EpisodeRecord
     from sprlcli.contexts import ContextSpace, Gaussian, Uniform
-    from sprlcli.errors import SprlError
+    from sprlcli.errors import ConfigError, OutOfMemory, PluginError, SprlError
     from sprlcli.pyapi import Run, load_run, make_curriculum, make_env, train
     from sprlcli.wrapper import CurriculumWrapper
 

@@ -412,9 +412,19 @@ def build_raw(
     file_data: dict[str, Any] | None,
     flags: dict[str, Any],
     sets: list[str],
+    where: str = "the config file",
 ) -> dict[str, Any]:
-    """Merge file, flags (dotted paths -> value, None = not given) and --set items."""
+    """Merge file, flags (dotted paths -> value, None = not given) and --set items.
+
+    A file section that is not a mapping is the file's error (``where`` names it), not that of
+    the flag that would be set inside it."""
     data = copy.deepcopy(file_data or {})
+    for section, value in data.items():
+        if section in RunConfig.model_fields and not isinstance(value, (dict, type(None))):
+            raise ConfigError(
+                f"invalid configuration in {where}: {section}: expected a section of keys "
+                f"(e.g. {section}: {{...}}), got {excerpt(value)}."
+            )
     for dotted, value in flags.items():
         if value is not None:
             apply_set(data, dotted.split("."), value)

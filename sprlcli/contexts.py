@@ -43,8 +43,13 @@ class ContextSpace:
         high = np.asarray(self.high, dtype=float).reshape(-1)
         object.__setattr__(self, "low", low)
         object.__setattr__(self, "high", high)
-        if low.shape != high.shape or np.any(high <= low):
-            raise ValueError(f"invalid context bounds low={low}, high={high}")
+        finite = bool(np.all(np.isfinite(low)) and np.all(np.isfinite(high)))
+        if low.shape != high.shape or not finite or np.any(high <= low):
+            # NaN slips through high <= low; inf makes a box nothing can be sampled from.
+            raise ValueError(
+                f"invalid context bounds low={low}, high={high}: they must be finite, of one "
+                "shape, with low < high"
+            )
         if len(self.names) != low.size:
             raise ValueError(f"{len(self.names)} names for a {low.size}-D context space")
         if self.support is not None:

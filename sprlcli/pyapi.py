@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from sprlcli import config as cfgmod
@@ -22,7 +23,7 @@ from sprlcli import registry
 from sprlcli.api import CurriculumContext, EnvPlugin
 from sprlcli.config import RunConfig, TrainSection
 from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform
-from sprlcli.errors import ConfigError, PluginError, did_you_mean
+from sprlcli.errors import ConfigError, PluginError, did_you_mean, excerpt
 
 # --------------------------------------------------------------------------- runs
 
@@ -178,12 +179,42 @@ def make_env(name: str, render_mode: str | None = None, **params: Any):
     """
     plugin = env_plugin(name, **params)
     try:
-        return plugin.make_env(render_mode=render_mode)
-    except NotImplementedError as exc:
-        raise PluginError(
-            f"env '{name}' offers no single gymnasium env ({exc}); its plugin would need "
-            "EnvPlugin.make_env (docs/plugins.md)."
-        ) from None
+        with registry.building("envs", name):  # e.g. a render_mode the env does not know
+            try:
+                env = plugin.make_env(render_mode=render_mode)
+            except NotImplementedError as exc:
+                raise PluginError(
+                    f"env '{name}' offers no single gymnasium env ({exc}); its plugin would "
+                    "need EnvPlugin.make_env (docs/plugins.md)."
+                ) from None
+    except ConfigError as exc:
+        raise ConfigError(f"sprl.make_env('{name}', render_mode={render_mode!r}): {exc}") from None
+    return _CheckedContexts(env, plugin.context_space, name)
+
+
+class _CheckedContexts(gym.Wrapper):
+    """``sprl.make_env``'s env: a context of the wrong size, with NaN, or outside the context
+    space is a ConfigError naming the space, not the simulator's own error (or a NaN episode)."""
+
+    def __init__(self, env: gym.Env, space: ContextSpace, name: str) -> None:
+        super().__init__(env)
+        self._space, self._name = space, name
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        context = (options or {}).get("context")
+        if context is not None:
+            c = np.asarray(context, dtype=float)
+            space = self._space
+            if c.size != space.dim or not space.contains(c.reshape(1, -1))[0]:
+                bounds = ", ".join(
+                    f"{n} in [{lo:g}, {hi:g}]"
+                    for n, lo, hi in zip(space.names, space.low, space.high, strict=True)
+                )
+                raise ConfigError(
+                    f"reset(options={{'context': {excerpt(context)}}}) of env '{self._name}': "
+                    f"a context is {space.dim} finite numbers, {bounds}."
+                )
+        return self.env.reset(seed=seed, options=options)
 
 
 # --------------------------------------------------------------------------- curricula

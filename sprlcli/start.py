@@ -46,7 +46,7 @@ def resolve_config(
         file_data, where = cfgmod.load_yaml(Path(config)), str(config)
     else:
         file_data = dict(config or {})
-    raw = cfgmod.build_raw(file_data, dict(flags), list(sets))
+    raw = cfgmod.build_raw(file_data, dict(flags), list(sets), where)
     return cfgmod.resolve(cfgmod.validate(raw, where), where)
 
 

@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from sprlcli.api import Curriculum, EpisodeBatch, EpisodeRecord
+from sprlcli.errors import ConfigError
 
 
 class CurriculumWrapper(gym.Wrapper):
@@ -41,8 +42,9 @@ class CurriculumWrapper(gym.Wrapper):
     ) -> None:
         super().__init__(env)
         if update_every is not None and update_every < 1:
-            raise ValueError(
-                f"update_every must be a positive number of episodes, not {update_every}"
+            raise ConfigError(
+                f"CurriculumWrapper(update_every={update_every!r}): update_every must be a "
+                "positive number of episodes, or None to call update() yourself."
             )
         self.curriculum = curriculum
         self.update_every = update_every

@@ -82,3 +82,22 @@ def test_api_errors_name_what_and_where(tmp_path):
     with pytest.raises(sprl.SprlError, match="not a sprl run directory"):
         sprl.load_run(tmp_path)
     assert not (tmp_path / "x").exists()
+
+
+def test_api_refuses_bad_contexts_spaces_and_settings_with_sprl_errors():
+    """docs/python-api.md promises SprlError: not numpy's reshape error, an OverflowError
+    from an infinite box, or a NaN context the simulator would quietly play."""
+    env = sprl.make_env("point_mass")
+    for bad in ([1.0, 2.0, 3.0], [np.nan, 1.0], [9.0, 1.0]):
+        with pytest.raises(sprl.ConfigError, match=r"a context is 2 finite numbers, gate_position"):
+            env.reset(options={"context": np.array(bad)})
+    obs, _ = env.reset(options={"context": np.array([1.0, 1.0])})
+    assert np.all(np.isfinite(obs))
+    with pytest.raises(sprl.ConfigError, match="render_mode 'human2'"):
+        sprl.make_env("point_mass", render_mode="human2")
+    for low in ([-np.inf, 0.0], [np.nan, 0.0]):
+        with pytest.raises(sprl.ConfigError, match="must be finite"):
+            sprl.make_curriculum("random", space=(low, [1.0, 1.0]))
+    cur = sprl.make_curriculum("random", space=([-4.0, 0.5], [4.0, 8.0]))
+    with pytest.raises(sprl.ConfigError, match="update_every must be a positive number"):
+        sprl.CurriculumWrapper(env, cur, update_every=0)

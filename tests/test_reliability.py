@@ -883,6 +883,12 @@ BAD_INPUTS = [
     ),
     ("evaluate --seed -1", lambda t, r: ["evaluate", str(r), "--seed", "-1"], 2, "--seed"),
     (
+        "config file 'train: 5' beside a flag",  # the file's error, not the flag's
+        lambda t, r: _train(t, "--config", str(_write(t / "c.yaml", "train: 5\n"))),
+        3,
+        "c.yaml: train: expected a section of keys",
+    ),
+    (
         "barycenter --blur inf",
         lambda t, r: _barycenter(t, _valid_npy(t), "--blur", "inf"),
         2,
