@@ -14,6 +14,8 @@ statistically equivalent continuation, not a bit-identical one.
 
 from __future__ import annotations
 
+from typing import Any
+
 from sprlcli import config as cfgmod
 from sprlcli.config import RunConfig
 from sprlcli.errors import ConfigError
@@ -75,19 +77,8 @@ def _prepare_locked(
         )
     state = run.load_state(ckpt) if ckpt is not None else None
     done = state["iteration"] if state is not None else 0
-    if ckpt is not None and state is not None and state.get("settings") is not None:
-        # (older checkpoints lack "settings")
-        drift = cfgmod.settings_drift(state["settings"], cfgmod.trained_settings(cfg))
-        if drift:
-            shown = "; ".join(drift[:4]) + (
-                f"; and {len(drift) - 4} more" if len(drift) > 4 else ""
-            )
-            raise ConfigError(
-                f"{run.config_path} is not the config this run's checkpoint {ckpt.name} was "
-                f"trained with ({shown}): it was edited or cut short since sprl wrote it. "
-                "Nothing was changed. Put the trained values back, or start a new run with "
-                "the new config."
-            )
+    if ckpt is not None and state is not None:
+        refuse_changed_config(run, ckpt.name, state, cfg)
     if cfg.train.iterations < done:
         raise ConfigError(
             f"{run.path} has {done} finished iterations; --iterations {cfg.train.iterations} "
@@ -113,3 +104,23 @@ def _prepare_locked(
     run.remove_temporaries()
     run.record_resume(argv, done, device=cfg.train.device)
     return run, cfg, session
+
+
+def refuse_changed_config(
+    run: RunDir, checkpoint: str, state: dict[str, Any], cfg: RunConfig
+) -> None:
+    """A ConfigError if ``cfg`` (the run's config.yaml) differs from the settings the
+    checkpoint was trained with (:func:`config.trained_settings`; older checkpoints, which
+    lack them, pass): resuming or evaluating it would build another run around its weights."""
+    trained = state.get("settings")
+    if trained is None:
+        return
+    drift = cfgmod.settings_drift(trained, cfgmod.trained_settings(cfg))
+    if drift:
+        more = f"; and {len(drift) - 4} more" if len(drift) > 4 else ""
+        raise ConfigError(
+            f"{run.config_path} is not the config this run's checkpoint {checkpoint} was "
+            f"trained with ({'; '.join(drift[:4])}{more}): it was edited or cut short since "
+            "sprl wrote it. Nothing was changed. Put the trained values back, or start a new "
+            "run with the new config."
+        )

@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 
-from sprlcli import config as cfgmod
 from sprlcli.config import RunConfig
 from sprlcli.errors import ConfigError, PluginError, SprlError, UsageError
 from sprlcli.runs import RunDir
@@ -76,16 +75,19 @@ def _checkpoint_file(run: RunDir, iteration: int) -> Path:
 def load_policy(run_dir: Path, checkpoint: int | None = None) -> LoadedPolicy:
     """The agent of ``run_dir``: checkpoint ``checkpoint`` (an iteration), else the final
     model of a complete run, else its latest checkpoint."""
+    from sprlcli.resume import refuse_changed_config
     from sprlcli.training import Session
 
     run = RunDir.open(run_dir)
-    cfg = cfgmod.validate(cfgmod.load_yaml(run.config_path), str(run.config_path))
+    cfg = run.read_config()
+    if (latest := run.latest_checkpoint()) is not None:
+        refuse_changed_config(run, latest.name, run.load_state(latest), cfg)
     cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"n_envs": 1})})
     if checkpoint is not None:
         agent_file, model = _checkpoint_file(run, checkpoint), f"checkpoint {checkpoint}"
     elif run.is_complete and run.final_model.exists():
         agent_file, model = run.final_model, "final model"
-    elif (latest := run.latest_checkpoint()) is not None:
+    elif latest is not None:
         agent_file, model = latest / "agent.zip", f"checkpoint {latest.name}"
     else:
         raise ConfigError(f"{run_dir} has no final model and no checkpoint to watch.")

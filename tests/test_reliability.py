@@ -493,6 +493,13 @@ def test_a_cut_short_or_edited_config_is_not_resumed_with_defaults(run_copy, cap
     msg = edited.value.message
     assert "is not the config this run's checkpoint iter_00002 was trained with" in msg
     assert "train.steps_per_iteration: 512 -> 4096" in msg and "n_epochs" in msg, msg
+    data = yaml.safe_load(whole)  # another env: named, not "delete the checkpoint"
+    data["env"].update(name="maze", target="uniform")
+    cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    for command in (["train", "--resume"], ["evaluate"]):
+        code, err = _main(capsys, monkeypatch, *command, str(run_copy))
+        assert code == 3 and "env.name: 'point_mass' -> 'maze'" in err, err
+        assert "Delete" not in err
 
     data = yaml.safe_load(whole)
     data["train"]["loggers"] = ["csv", "tensorboard"]
