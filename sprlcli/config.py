@@ -418,13 +418,17 @@ def build_raw(
 
     A file section that is not a mapping is the file's error (``where`` names it), not that of
     the flag that would be set inside it."""
-    data = copy.deepcopy(file_data or {})
+    data = dict(file_data or {})
     for section, value in data.items():
-        if section in RunConfig.model_fields and not isinstance(value, (dict, type(None))):
+        if section not in RunConfig.model_fields or value is None:
+            continue
+        if not isinstance(value, Mapping):
             raise ConfigError(
                 f"invalid configuration in {where}: {section}: expected a section of keys "
                 f"(e.g. {section}: {{...}}), got {excerpt(value)}."
             )
+        data[section] = dict(value)  # a Mapping that is not a dict (a Hydra DictConfig)
+    data = copy.deepcopy(data)
     for dotted, value in flags.items():
         if value is not None:
             apply_set(data, dotted.split("."), value)
@@ -590,9 +594,13 @@ def trained_settings(cfg: RunConfig) -> dict[str, Any]:
     return data
 
 
-def settings_drift(trained: Mapping[str, Any], now: Mapping[str, Any]) -> list[str]:
+def settings_drift(
+    trained: Mapping[str, Any], now: Mapping[str, Any], missing_ok: bool = False
+) -> list[str]:
     """``key: trained -> now`` for each dotted key of ``trained`` that ``now`` lacks or sets
-    otherwise. Keys only ``now`` has are fields added since the run was trained: not drift."""
+    otherwise. Keys only ``now`` has are fields added since the run was trained: not drift.
+    With ``missing_ok`` a key ``now`` lacks is not drift either: ``now`` is a stored config
+    that a resume under a newer sprl (whose plugins gained parameters) did not rewrite."""
 
     def flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -607,5 +615,5 @@ def settings_drift(trained: Mapping[str, Any], now: Mapping[str, Any]) -> list[s
     return [
         f"{k}: {excerpt(v)} -> {excerpt(new[k]) if k in new else '(missing)'}"
         for k, v in old.items()
-        if k not in new or new[k] != v
+        if (k not in new and not missing_ok) or (k in new and new[k] != v)
     ]

@@ -7,7 +7,7 @@ from typing import Any
 
 from sprlcli.errors import ConfigError, did_you_mean
 from sprlcli.evaluation import evaluate_targets, target_names
-from sprlcli.resume import refuse_changed_config
+from sprlcli.resume import check_stored_config
 from sprlcli.runs import RunDir
 from sprlcli.training import Session
 
@@ -31,9 +31,7 @@ def evaluate_run(
     """
     run = RunDir.open(run_dir)
     cfg = run.read_config()
-    latest = run.latest_checkpoint()
-    if latest is not None:
-        refuse_changed_config(run, latest.name, run.load_state(latest), cfg)
+    check_stored_config(run, cfg, None)
     cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"n_envs": 1})})
     session = Session.build(cfg)
     try:

@@ -200,6 +200,14 @@ class _CheckedContexts(gym.Wrapper):
         super().__init__(env)
         self._space, self._name = space, name
 
+    def __getattr__(self, name: str) -> Any:
+        # The env's own attributes (pick-and-place's cube_in_gripper(), stump tracks'
+        # context) stay reachable as before this check wrapped it; gymnasium 1.x wrappers
+        # no longer forward them.
+        if name.startswith("_") or name == "env":  # "env": not set yet, in __init__
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         context = (options or {}).get("context")
         if context is not None:

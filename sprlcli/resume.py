@@ -14,6 +14,7 @@ statistically equivalent continuation, not a bit-identical one.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from sprlcli import config as cfgmod
@@ -107,15 +108,22 @@ def _prepare_locked(
 
 
 def refuse_changed_config(
-    run: RunDir, checkpoint: str, state: dict[str, Any], cfg: RunConfig
+    run: RunDir,
+    checkpoint: str,
+    state: dict[str, Any],
+    cfg: RunConfig,
+    resolved: bool = True,
 ) -> None:
     """A ConfigError if ``cfg`` (the run's config.yaml) differs from the settings the
     checkpoint was trained with (:func:`config.trained_settings`; older checkpoints, which
-    lack them, pass): resuming or evaluating it would build another run around its weights."""
+    lack them, pass): resuming or evaluating it would build another run around its weights.
+    ``resolved=False``: ``cfg`` is config.yaml as stored, which may lack plugin parameters
+    added since it was written; only the keys it has are compared."""
     trained = state.get("settings")
     if trained is None:
         return
-    drift = cfgmod.settings_drift(trained, cfgmod.trained_settings(cfg))
+    now = cfgmod.trained_settings(cfg)
+    drift = cfgmod.settings_drift(trained, now, missing_ok=not resolved)
     if drift:
         more = f"; and {len(drift) - 4} more" if len(drift) > 4 else ""
         raise ConfigError(
@@ -124,3 +132,17 @@ def refuse_changed_config(
             "sprl wrote it. Nothing was changed. Put the trained values back, or start a new "
             "run with the new config."
         )
+
+
+def check_stored_config(run: RunDir, cfg: RunConfig, checkpoint: Path | None) -> None:
+    """:func:`refuse_changed_config` for commands that read a run (evaluate, enjoy): against
+    ``checkpoint``, the one whose policy is loaded, else the latest. A checkpoint whose state
+    cannot be read is not this check's to report (the final model may be intact)."""
+    ckpt = checkpoint if checkpoint is not None else run.latest_checkpoint()
+    if ckpt is None:
+        return
+    try:
+        state = run.load_state(ckpt)
+    except ConfigError:
+        return
+    refuse_changed_config(run, ckpt.name, state, cfg, resolved=False)

@@ -159,7 +159,10 @@ class RunDir:
         # Things worth telling the user (e.g. a LATEST that had to be ignored), once each.
         self.notes: list[str] = []
         self._lock_fd: int | None = None
-        self._made_folder = False  # create() made the folder itself (discard() removes it)
+        # Set by create(): a new run this process started (discard() may remove it), and
+        # whether create() made the folder itself.
+        self.fresh = False
+        self._made_folder = False
         self._metrics_lines = LineCache()
         self._update_lines = LineCache()
 
@@ -214,7 +217,7 @@ class RunDir:
         made = not path.exists()
         path.mkdir(parents=True, exist_ok=True)
         run = cls(path)
-        run._made_folder = made
+        run.fresh, run._made_folder = True, made
         if lock:
             run.lock()
             cls.check_free(path, overwrite)  # again: another process may have got here first
@@ -257,7 +260,10 @@ class RunDir:
     def discard(self) -> None:
         """Remove what a new run wrote before it trained anything (a logger that could not
         start), so that the same command can simply be run again: the folder's contents,
-        and the folder itself if :meth:`create` made it."""
+        and the folder itself if :meth:`create` made it. Only for a run :meth:`create`
+        started in this process (:attr:`fresh`); any other run is left as it is."""
+        if not self.fresh:
+            return
         _clear(self.path)
         if self._made_folder:
             self.path.rmdir()
@@ -290,7 +296,8 @@ class RunDir:
             raise ConfigError(
                 f"{self.config_path} does not set {', '.join(unset)}, which the config that "
                 "`sprl train` writes always sets: the file was cut short or edited. Put the "
-                "run's config back, or start the run again with --overwrite."
+                "run's config back, or start the run again (`sprl train ... --overwrite`; in "
+                "a `sprl reproduce` folder, delete the run's folder and reproduce again)."
             )
         return cfg
 

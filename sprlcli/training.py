@@ -408,7 +408,7 @@ def train(
                 t.loggers, run.path, cfg.model_dump(mode="json"), session.vec.total_steps
             )
         except ConfigError:
-            if not resume and session.iteration == 0:  # nothing trained: nothing to keep
+            if session.iteration == 0:  # nothing trained; discard() keeps all but new runs
                 run.discard()
             raise
         if logger is not None:

@@ -75,13 +75,14 @@ def _checkpoint_file(run: RunDir, iteration: int) -> Path:
 def load_policy(run_dir: Path, checkpoint: int | None = None) -> LoadedPolicy:
     """The agent of ``run_dir``: checkpoint ``checkpoint`` (an iteration), else the final
     model of a complete run, else its latest checkpoint."""
-    from sprlcli.resume import refuse_changed_config
+    from sprlcli.resume import check_stored_config
     from sprlcli.training import Session
 
     run = RunDir.open(run_dir)
     cfg = run.read_config()
-    if (latest := run.latest_checkpoint()) is not None:
-        refuse_changed_config(run, latest.name, run.load_state(latest), cfg)
+    latest = run.latest_checkpoint()
+    chosen = None if checkpoint is None else run.checkpoints / f"iter_{checkpoint:05d}"
+    check_stored_config(run, cfg, chosen if chosen is not None and chosen.is_dir() else None)
     cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"n_envs": 1})})
     if checkpoint is not None:
         agent_file, model = _checkpoint_file(run, checkpoint), f"checkpoint {checkpoint}"

@@ -509,6 +509,32 @@ def test_a_cut_short_or_edited_config_is_not_resumed_with_defaults(run_copy, cap
     assert session is not None and cfg.train.loggers == ["csv", "tensorboard"]
 
 
+def test_settings_drift_sections_and_discard_keep_what_they_must(tmp_path):
+    """The edges of the checks above: a plugin parameter added since a run was trained is no
+    edit; a Mapping section (a Hydra DictConfig) is a section; only a run this process
+    created is ever discarded (a reproduce run, or one resumed without a checkpoint, stays)."""
+    from types import MappingProxyType
+
+    from sprlcli import config as cfgmod
+
+    trained = {"agent": {"params": {"n_epochs": 4, "added": 1}}, "train": {"seed": 0}}
+    stored = {"agent": {"params": {"n_epochs": 4}}, "train": {"seed": 0}}
+    (drift,) = cfgmod.settings_drift(trained, stored)
+    assert drift.startswith("agent.params.added: ") and drift.endswith("(missing)")
+    assert cfgmod.settings_drift(trained, stored, missing_ok=True) == []
+    assert cfgmod.settings_drift(stored, trained) == []  # a field added since: not drift
+    assert cfgmod.settings_drift(stored, {**stored, "train": {"seed": 1}}, missing_ok=True)
+
+    raw = cfgmod.build_raw({"train": MappingProxyType({"seed": 1})}, {"train.iterations": 2}, [])
+    assert raw["train"] == {"seed": 1, "iterations": 2}
+
+    run = RunDir.create(tmp_path / "new", _tiny_cfg(), ["test"])
+    RunDir.open(run.path).discard()  # not created here: left as it is
+    assert (run.path / "config.yaml").exists()
+    run.discard()
+    assert not run.path.exists()
+
+
 def test_dangling_latest_falls_back_to_the_newest_whole_checkpoint(run_copy):
     from sprlcli.resume import prepare_resume
 
