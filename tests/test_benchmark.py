@@ -100,10 +100,12 @@ def test_a_base_run_is_reused_whatever_its_loggers(tmp_path):
     another logger changes no result, any other field does."""
     import yaml
 
+    from sprlcli import config as cfgmod
     from sprlcli.benchmark import _same_config
     from sprlcli.config import RunConfig
 
-    cfg = RunConfig.model_validate({"env": {"name": "point_mass"}})
+    # A base run's config.yaml is resolved, as sprl train writes it.
+    cfg = cfgmod.resolve(RunConfig.model_validate({"env": {"name": "point_mass"}}), "test")
     run = tmp_path / "run"
     run.mkdir()
     stored = cfg.model_dump(mode="json")
