@@ -378,3 +378,32 @@ def test_barycenter_w2_from_its_own_transports(k):
     for s, dist in zip(sets, res.w2, strict=True):
         fresh = np.sqrt(sot.transport(res.particles, s, backend="exact").cost)
         assert dist == pytest.approx(fresh, rel=1e-3, abs=1e-6)
+
+
+def _currot_after_first_success(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """CURROT's update on mu2 just after its first success: most of the 500 particles are
+    repaired onto the one successful context (exact copies) and mapped to 500 samples of mu2's
+    two atoms. A paper-profile run (mu2, seed 2) failed on such an update."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform([-4.0, 0.5], [4.0, 8.0], size=(500, 2))
+    x[rng.random(500) < rng.uniform(0.5, 1.0)] = rng.uniform([-4.0, 0.5], [4.0, 8.0])
+    y = np.array([[-3.0, 0.5], [3.0, 0.5]])[rng.integers(2, size=500)]
+    return x, y
+
+
+@pytest.mark.parametrize("seed", [246, 297, 341])
+def test_exact_ot_survives_the_network_simplex_cycling_on_merged_targets(seed):
+    """On these inputs POT's network simplex cycles on the merged 500 x 2 problem without
+    certifying optimality (it used to stop the run); the map is then the unmerged solve's."""
+    x, y = _currot_after_first_success(seed)
+    a = np.full(500, 1 / 500)
+    merged_y, merged_b = sot.merge_duplicates(y, a)
+    _, log = sot._pot().emd(a, merged_b, cdist(x, merged_y, "sqeuclidean"), log=True)
+    assert log["warning"], "the instance no longer makes POT cycle: find another seed"
+    mapped = sot.monge_map(x, y, backend="exact")
+    plan, unmerged_log = sot._pot().emd(a, a, cdist(x, y, "sqeuclidean"), log=True)
+    assert not unmerged_log["warning"]
+    expected = sot._barycentric_projection(plan @ y, plan.sum(axis=1), x)
+    np.testing.assert_array_equal(mapped, expected)
+    # every particle goes to one of the two atoms (a Monge map, no midpoints)
+    assert np.all(np.isin(mapped[:, 0], [-3.0, 3.0])) and np.all(mapped[:, 1] == 0.5)
