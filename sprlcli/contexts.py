@@ -68,6 +68,13 @@ class ContextSpace:
     def clip(self, c: np.ndarray) -> np.ndarray:
         return np.clip(c, self.low, self.high)
 
+    def bounds_text(self) -> str:
+        """``name in [low, high]`` per dimension, for error messages."""
+        return ", ".join(
+            f"{n} in [{lo:g}, {hi:g}]"
+            for n, lo, hi in zip(self.names, self.low, self.high, strict=True)
+        )
+
     def contains(self, c: np.ndarray, atol: float = 1e-9) -> np.ndarray:
         c = np.atleast_2d(c)
         return np.all((c >= self.low - atol) & (c <= self.high + atol), axis=-1)

@@ -214,13 +214,9 @@ class _CheckedContexts(gym.Wrapper):
             c = np.asarray(context, dtype=float)
             space = self._space
             if c.size != space.dim or not space.contains(c.reshape(1, -1))[0]:
-                bounds = ", ".join(
-                    f"{n} in [{lo:g}, {hi:g}]"
-                    for n, lo, hi in zip(space.names, space.low, space.high, strict=True)
-                )
                 raise ConfigError(
                     f"reset(options={{'context': {excerpt(context)}}}) of env '{self._name}': "
-                    f"a context is {space.dim} finite numbers, {bounds}."
+                    f"a context is {space.dim} finite numbers, {space.bounds_text()}."
                 )
         return self.env.reset(seed=seed, options=options)
 

@@ -123,11 +123,9 @@ def episode_contexts(
                 "dimension."
             )
         if not space.contains(c)[0]:
-            bounds = ", ".join(
-                f"{n} in [{lo:g}, {hi:g}]"
-                for n, lo, hi in zip(space.names, space.low, space.high, strict=True)
+            raise ConfigError(
+                f"--context {c.tolist()} is outside the context space: {space.bounds_text()}."
             )
-            raise ConfigError(f"--context {c.tolist()} is outside the context space: {bounds}.")
         return np.repeat(space.project(c[None]), episodes, axis=0)
     targets = env.targets()
     name = target or policy.cfg.env.target
