@@ -22,6 +22,7 @@ import typer
 
 from sprlcli import ot as sot
 from sprlcli.atomic import AtomicPath
+from sprlcli.cli_types import path
 from sprlcli.errors import ConfigError, UsageError
 from sprlcli.particles_io import (
     ParticleSet,
@@ -233,10 +234,18 @@ def _render_table(report: dict[str, Any]) -> None:
 def barycenter(
     inputs: Annotated[
         list[Path],
-        typer.Argument(help="Two or more particle files (.npy, .npz with 'particles', .csv)."),
+        typer.Argument(
+            help="Two or more particle files (.npy, .npz with 'particles', .csv).", parser=path
+        ),
     ],
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="Output file; format by extension (.npy/.npz/.csv).")
+        Path,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Output file; format by extension (.npy/.npz/.csv).",
+            parser=path,
+        ),
     ],
     weights: Annotated[
         list[float] | None,
@@ -266,7 +275,8 @@ def barycenter(
         str, typer.Option(help="OT backend: auto, sinkhorn (GeomLoss) or exact (POT).")
     ] = "auto",
     plot: Annotated[
-        Path | None, typer.Option(help="Also draw inputs and barycenter to this .png/.pdf/.svg.")
+        Path | None,
+        typer.Option(help="Also draw inputs and barycenter to this .png/.pdf/.svg.", parser=path),
     ] = None,
     json_out: Annotated[
         bool, typer.Option("--json", help="Print the report as JSON instead of a table.")

@@ -18,6 +18,7 @@ from rich.text import Text
 from sprlcli import __version__, registry
 from sprlcli.__main__ import INTERRUPTED_MESSAGE
 from sprlcli.barycenter_cmd import barycenter
+from sprlcli.cli_types import path
 from sprlcli.enjoy_cmd import enjoy
 from sprlcli.errors import (
     EXIT_INTERRUPTED,
@@ -189,7 +190,9 @@ def train(
             "\\[default: csv]",
         ),
     ] = None,
-    config: Annotated[Path | None, typer.Option(help="YAML config; flags override it.")] = None,
+    config: Annotated[
+        Path | None, typer.Option(help="YAML config; flags override it.", parser=path)
+    ] = None,
     set_: Annotated[
         list[str] | None,
         typer.Option(
@@ -200,9 +203,15 @@ def train(
     ] = None,
     out_dir: Annotated[
         Path | None,
-        typer.Option("--out", help="Run directory. \\[default: runs/ENV-TARGET-CURRICULUM-seedN]"),
+        typer.Option(
+            "--out",
+            help="Run directory. \\[default: runs/ENV-TARGET-CURRICULUM-seedN]",
+            parser=path,
+        ),
     ] = None,
-    resume: Annotated[Path | None, typer.Option(help="Continue the run in this directory.")] = None,
+    resume: Annotated[
+        Path | None, typer.Option(help="Continue the run in this directory.", parser=path)
+    ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
     print_config: Annotated[
         bool,
@@ -347,7 +356,9 @@ def _print_row_table(row: dict[str, Any], title: str) -> None:
 @app.command()
 @json_guard
 def evaluate(
-    run_dir: Annotated[Path, typer.Argument(help="A run directory written by sprl train.")],
+    run_dir: Annotated[
+        Path, typer.Argument(help="A run directory written by sprl train.", parser=path)
+    ],
     episodes: Annotated[
         int | None,
         typer.Option(
@@ -573,9 +584,10 @@ def _render_plugin(d: dict[str, Any]) -> None:
 @app.command()
 def render(
     env: Annotated[str, typer.Argument(help="Env plugin to draw.")],
-    out_path: Annotated[Path, typer.Option("--out", help="PNG to write.")],
+    out_path: Annotated[Path, typer.Option("--out", help="PNG to write.", parser=path)],
     contexts: Annotated[
-        Path | None, typer.Option(help="Particle file (.npz/.npy/.csv) of contexts to draw.")
+        Path | None,
+        typer.Option(help="Particle file (.npz/.npy/.csv) of contexts to draw.", parser=path),
     ] = None,
     context: Annotated[
         list[float] | None, typer.Option(help="One context to draw (repeat per dimension).")

@@ -35,6 +35,7 @@ from sprlcli.errors import ConfigError, did_you_mean, excerpt, reason
 MAX_YAML_NODES = 100_000
 # Beyond these a value is a typo, and building it would exhaust memory before any error.
 MAX_STEPS_PER_ITERATION = 10**8
+MAX_ITERATIONS = 10**7  # 50x the longest paper run (stump tracks' ~2,000 50-episode iterations)
 MAX_N_ENVS = 2**16
 # Device strings accepted without importing torch (anything else is checked by torch).
 _COMMON_DEVICE = re.compile(r"auto|(cpu|cuda|mps|xpu)(:\d+)?")
@@ -101,7 +102,7 @@ class TrainSection(_Strict):
     ``train`` and profiles derive their fields from it, :func:`train_fields`)."""
 
     seed: Int = Field(default=0, ge=0, description="root of the seed tree (numpy needs it >= 0)")
-    iterations: Int = Field(default=200, ge=1)
+    iterations: Int = Field(default=200, ge=1, le=MAX_ITERATIONS)
     steps_per_iteration: Int | None = Field(
         default=None, ge=1, le=MAX_STEPS_PER_ITERATION, description="n_step; None: env default"
     )

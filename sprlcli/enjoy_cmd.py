@@ -9,12 +9,16 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from sprlcli.cli_types import path
+
 err = Console(stderr=True, soft_wrap=True)
 
 
 def enjoy(
-    run_dir: Annotated[Path, typer.Argument(help="A run directory written by sprl train.")],
-    video: Annotated[Path, typer.Option(help="Video to write: a .gif or .mp4 file.")],
+    run_dir: Annotated[
+        Path, typer.Argument(help="A run directory written by sprl train.", parser=path)
+    ],
+    video: Annotated[Path, typer.Option(help="Video to write: a .gif or .mp4 file.", parser=path)],
     checkpoint: Annotated[
         int | None,
         typer.Option(help="Iteration of a kept checkpoint. \\[default: the final model]"),

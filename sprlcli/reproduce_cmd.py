@@ -16,6 +16,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from sprlcli.cli_types import path
 from sprlcli.errors import (
     EXIT_CLAIM_FAILED,
     EXIT_RUNTIME,
@@ -111,7 +112,8 @@ def reproduce(
         str | None, typer.Option(help="Ray cluster address (default: start a local Ray).")
     ] = None,
     out_dir: Annotated[
-        Path | None, typer.Option("--out", help="Experiment folder (experiments/NAME-PROFILE).")
+        Path | None,
+        typer.Option("--out", help="Experiment folder (experiments/NAME-PROFILE).", parser=path),
     ] = None,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="List the runs and their state; run nothing.")
@@ -133,7 +135,8 @@ def reproduce(
         Path | None,
         typer.Option(
             help="With --with: experiment folder whose complete runs of the spec's curricula "
-            "are reused where their configs match. \\[default: experiments/SPEC-PROFILE]"
+            "are reused where their configs match. \\[default: experiments/SPEC-PROFILE]",
+            parser=path,
         ),
     ] = None,
     claim: ClaimOption = None,
@@ -245,7 +248,9 @@ def reproduce(
 
 
 def report(
-    exp_dir: Annotated[Path, typer.Argument(help="An experiment folder of sprl reproduce.")],
+    exp_dir: Annotated[
+        Path, typer.Argument(help="An experiment folder of sprl reproduce.", parser=path)
+    ],
     json_out: Annotated[
         bool, typer.Option("--json", help="Print the report as JSON (not with --format).")
     ] = False,

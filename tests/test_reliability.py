@@ -797,6 +797,21 @@ BAD_INPUTS = [
         "train.steps_per_iteration",
     ),
     (
+        "iterations=1e20",
+        lambda t, r: [*_train(t), "--iterations", str(10**20)],
+        3,
+        "train.iterations",
+    ),
+    (
+        "resume iterations=1e20",
+        lambda t, r: ["train", "--resume", str(_unfinished(r)), "--iterations", str(10**20)],
+        3,
+        "train.iterations",
+    ),
+    ("--out ''", lambda t, r: ["train", "--out", ""], 2, "--out"),
+    ("--resume ''", lambda t, r: ["train", "--resume", ""], 2, "--resume"),
+    ("evaluate ''", lambda t, r: ["evaluate", ""], 2, "is empty"),
+    (
         "n_envs=1e9",
         lambda t, r: [*_train(t), "--steps-per-iteration", str(10**9), "--n-envs", str(10**9)],
         3,
