@@ -595,26 +595,35 @@ def trained_settings(cfg: RunConfig) -> dict[str, Any]:
     return data
 
 
+def _flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"a.b": value}`` for nested mappings (an empty one has nothing to compare)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, Mapping):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def settings_drift(
     trained: Mapping[str, Any], now: Mapping[str, Any], missing_ok: bool = False
 ) -> list[str]:
     """``key: trained -> now`` for each dotted key of ``trained`` that ``now`` lacks or sets
-    otherwise. Keys only ``now`` has are fields added since the run was trained: not drift.
-    With ``missing_ok`` a key ``now`` lacks is not drift either: ``now`` is a stored config
-    that a resume under a newer sprl (whose plugins gained parameters) did not rewrite."""
-
-    def flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            if isinstance(v, Mapping):  # an empty one has nothing to compare
-                out.update(flat(v, f"{prefix}{k}."))
-            else:
-                out[f"{prefix}{k}"] = v
-        return out
-
-    old, new = flat(trained), flat(now)
+    otherwise. Keys only ``now`` has are fields added since the run was trained: not drift
+    (:func:`settings_added` lists them). With ``missing_ok`` a key ``now`` lacks is not drift
+    either: ``now`` is a stored config that a resume under a newer sprl (whose plugins gained
+    parameters) did not rewrite."""
+    old, new = _flat(trained), _flat(now)
     return [
         f"{k}: {excerpt(v)} -> {excerpt(new[k]) if k in new else '(missing)'}"
         for k, v in old.items()
         if (k not in new and not missing_ok) or (k in new and new[k] != v)
     ]
+
+
+def settings_added(trained: Mapping[str, Any], now: Mapping[str, Any]) -> list[str]:
+    """``key=value`` for each dotted key of ``now`` that ``trained`` lacks: a parameter the
+    run's plugins gained since it was trained, which a resume sets to its default."""
+    old = _flat(trained)
+    return [f"{k}={excerpt(v)}" for k, v in _flat(now).items() if k not in old]

@@ -123,6 +123,12 @@ def refuse_changed_config(
     if trained is None:
         return
     now = cfgmod.trained_settings(cfg)
+    added = cfgmod.settings_added(trained, now) if resolved else []
+    if added:
+        run.notes.append(
+            f"{checkpoint} was trained before sprl had {', '.join(added)}; the run continues "
+            "with these defaults (a new parameter's default may change how it trains)."
+        )
     drift = cfgmod.settings_drift(trained, now, missing_ok=not resolved)
     if drift:
         more = f"; and {len(drift) - 4} more" if len(drift) > 4 else ""

@@ -535,6 +535,27 @@ def test_settings_drift_sections_and_discard_keep_what_they_must(tmp_path):
     assert not run.path.exists()
 
 
+def test_a_resume_names_the_parameters_added_since_the_run_was_trained(run_copy, monkeypatch):
+    """A plugin that gained a parameter (PLR's score) resumes an older run with its default:
+    not an edit of the config, but the resume says so, naming the parameter and its value."""
+    from sprlcli.resume import prepare_resume
+
+    load = RunDir.load_state
+
+    def older(self, path):  # the checkpoint of an sprl whose PPO had no n_epochs yet
+        state = load(self, path)
+        del state["settings"]["agent"]["params"]["n_epochs"]
+        return state
+
+    monkeypatch.setattr(RunDir, "load_state", older)
+    _unfinish(run_copy)
+    run, cfg, session = prepare_resume(run_copy, 3, ["test"])
+    run.unlock()
+    assert session is not None
+    (note,) = [n for n in run.notes if "was trained before sprl had" in n]
+    assert f"agent.params.n_epochs={cfg.agent.params['n_epochs']}" in note
+
+
 def test_dangling_latest_falls_back_to_the_newest_whole_checkpoint(run_copy):
     from sprlcli.resume import prepare_resume
 
