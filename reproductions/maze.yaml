@@ -115,7 +115,7 @@ curricula:
   acl:
     {eta: 0.01, eps: 0.2, grid: null, beta: 0.0, alpha: null, value: discounted_return}
   plr:
-    {rho: 0.3, beta: 0.3, p: 0.7, buffer_size: 100, min_fill: null, lam: 0.95}
+    {rho: 0.3, beta: 0.3, p: 0.7, buffer_size: 100, min_fill: null, score: max_mc, lam: 0.95}
   vds:
     lr: 0.0005
     n_ep: 10

@@ -15,7 +15,7 @@ import torch
 from sprl_curricula.acl import ACL, cell_of, exp3s_policy, exp3s_update, normalise_min_max
 from sprl_curricula.alp_gmm import ALPGMM, absolute_learning_progress, component_probabilities
 from sprl_curricula.goal_gan import GoalGAN, goid_labels
-from sprl_curricula.plr import PLR, gae, positive_value_loss, rank_probabilities
+from sprl_curricula.plr import PLR, gae, max_mc_score, positive_value_loss, rank_probabilities
 from sprl_curricula.vds import VDS, QEnsemble, disagreement_probabilities, train_q_ensemble
 
 from sprlcli.api import CurriculumContext, EpisodeBatch
@@ -245,6 +245,8 @@ def test_plr_scores_and_priorities():
     assert positive_value_loss(np.array([-1.0, 2.0, 0.0])) == pytest.approx(2 / 3)
     p = rank_probabilities(np.array([0.1, 3.0, 1.0]), beta=1.0)
     np.testing.assert_allclose(p, np.array([1 / 3, 1.0, 0.5]) / (11 / 6))
+    # max_mc: mean of max(R_max - V(s_t), 0)
+    assert max_mc_score(2.5, np.array([1.0, 2.0, 3.0])) == pytest.approx((1.5 + 0.5) / 3)
 
 
 def drive_plr(cur: PLR, steps: int, n_env: int = 8, horizon: int = 10):
@@ -267,8 +269,9 @@ def drive_plr(cur: PLR, steps: int, n_env: int = 8, horizon: int = 10):
     return np.concatenate(fresh)
 
 
-def test_plr_replays_levels_with_high_value_loss():
-    cur = PLR(PLR.Params(), make_ctx(0, value_fn=lambda obs: np.zeros(len(obs))))
+@pytest.mark.parametrize("score", ["gae", "max_mc"])
+def test_plr_replays_levels_with_high_value_loss(score):
+    cur = PLR(PLR.Params(score=score), make_ctx(0, value_fn=lambda obs: np.zeros(len(obs))))
     drive_plr(cur, 2000)
     info = cur.update(episodes(np.zeros((0, 2)), np.zeros(0)))
     assert info["buffer"] == 100 and info["replaying"] and info["replayed"] > 0
@@ -373,13 +376,46 @@ def test_params_forbid_unknown_keys(cls):
         cls.Params(not_a_param=1)
 
 
+def test_plr_max_mc_scores_a_replayed_level_against_its_best_return():
+    """max_mc (the paper's reference code): a level keeps the best discounted return seen on
+    it, and a later, worse episode on it still scores R_max - V(s_t)."""
+    vf = lambda o: np.full(len(o), 0.5)  # noqa: E731
+    cur = PLR(PLR.Params(score="max_mc"), make_ctx(0, value_fn=vf, horizon=3))
+    c = np.array([[1.0, 2.0]])
+
+    def episode(reward: float) -> None:
+        for t in range(3):
+            obs = np.array([[1.0, 2.0, t]])
+            cur.observe_transitions(obs, np.zeros((1, 2)), np.full(1, reward),
+                                    obs + [0, 0, 1], np.array([t == 2]), c)  # fmt: skip
+
+    best = 2.0 * (1 + 0.95 + 0.95**2)
+    episode(2.0)
+    assert cur.max_returns[0] == pytest.approx(best)
+    assert cur.scores[0] == pytest.approx(best - 0.5)  # V = 0.5 at s_0 .. s_3
+    episode(0.0)  # the same level again, no reward: still scored against the best
+    assert len(cur.levels) == 1 and cur.max_returns[0] == pytest.approx(best)
+    assert cur.scores[0] == pytest.approx(best - 0.5)
+
+
+def test_plr_resumes_a_checkpoint_written_before_max_mc():
+    cur = PLR(PLR.Params(), make_ctx(0, value_fn=lambda o: np.zeros(len(o))))
+    drive_plr(cur, 50)
+    state = cur.state_dict()
+    del state["max_returns"]
+    again = PLR(PLR.Params(), make_ctx(1, value_fn=lambda o: np.zeros(len(o))))
+    again.load_state_dict(state)
+    np.testing.assert_array_equal(again.levels, cur.levels)
+    assert again.max_returns.shape == (len(cur.levels),)
+
+
 def test_plr_bootstraps_only_at_the_time_limit():
     """With the horizon known, an episode cut at it bootstraps from V(s_T) (adding gamma V to
     the last advantage); without it every episode end counts as a termination."""
 
     def score(horizon: int | None) -> float:
         vf = lambda o: np.ones(len(o))  # noqa: E731 - a critic that is too low: rewards are 2
-        cur = PLR(PLR.Params(lam=1.0), make_ctx(0, value_fn=vf, horizon=horizon))
+        cur = PLR(PLR.Params(score="gae", lam=1.0), make_ctx(0, value_fn=vf, horizon=horizon))
         c = np.array([[1.0, 2.0]])
         for t in range(5):
             obs = np.array([[1.0, 2.0, t]])
@@ -425,7 +461,7 @@ def test_plr_replays_on_a_finite_support_smaller_than_its_buffer():
 
 def test_plr_forgets_episodes_cut_off_by_a_reset():
     vf = lambda o: np.zeros(len(o))  # noqa: E731
-    cur = PLR(PLR.Params(lam=1.0), make_ctx(0, value_fn=vf))
+    cur = PLR(PLR.Params(score="gae", lam=1.0), make_ctx(0, value_fn=vf))
     c = np.array([[1.0, 2.0]])
     for t in range(6):  # an episode in flight when the loop resets every slot
         cur.observe_transitions(np.array([[1.0, 2.0, t]]), np.zeros((1, 2)), np.ones(1),

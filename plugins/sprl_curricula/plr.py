@@ -3,13 +3,27 @@
 New levels (contexts) are drawn uniformly; with probability p a level is replayed from a
 bounded buffer instead, drawn from P = (1 - rho) P_S + rho P_C: P_S ranks the levels by
 score S (h = 1 / rank, P_S ∝ h^(1 / beta)) and P_C favours levels not sampled for long
-(staleness). A level's score is its last episode's mean positive value loss,
-mean_t max(A_t, 0) with A_t the GAE advantages from the agent's critic V(s).
+(staleness). A new level enters the buffer while it has room, or in place of the
+lowest-scored level when it scores higher.
+
+A level's score is its last episode's, by one of two rules (``score``):
+
+- ``max_mc`` (default, the paper's reference code): mean_t max(R_max - V(s_t), 0) over the
+  episode's states s_0 .. s_T, with R_max the highest discounted return seen on the level
+  (Jiang et al.'s MaxMC, clipped at 0);
+- ``gae``: Jiang et al.'s positive value loss, mean_t max(A_t, 0) with A_t the GAE
+  advantages (lambda ``lam``).
+
+V is the agent's critic. On the point-mass paper budget ``gae`` stays below Default on the
+target (success 0.07 over 5 seeds) while ``max_mc`` learns both gates, as the paper reports
+(docs/results/point_mass-paper). Unlike the reference code, replay waits until ``min_fill``
+levels are in the buffer and staleness counts sampled levels, as in Jiang et al.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -40,6 +54,15 @@ def positive_value_loss(advantages: np.ndarray) -> float:
     return float(np.mean(np.clip(advantages, 0.0, None))) if len(advantages) else 0.0
 
 
+def max_mc_score(max_return: float, values: np.ndarray) -> float:
+    """The reference code's score: mean_t max(R_max - V(s_t), 0) over the episode's states.
+
+    R_max is the highest discounted return seen on the level (Jiang et al.'s MaxMC, clipped);
+    a level the agent can reach more return on than its critic expects scores high.
+    """
+    return float(np.mean(np.clip(max_return - values, 0.0, None))) if len(values) else 0.0
+
+
 def rank_probabilities(scores: np.ndarray, beta: float) -> np.ndarray:
     """P_S(l_i) ∝ (1 / rank(S_i))^(1 / beta), rank 1 for the highest score."""
     order = np.argsort(-scores, kind="stable")
@@ -67,7 +90,7 @@ def replay_probabilities(
 
 
 class PLRParams(PluginParams):
-    """PLR's parameters (defaults: Jiang et al.'s)."""
+    """PLR's parameters (defaults: Jiang et al.'s rho, beta, p; the reference code's score)."""
 
     rho: float = Field(0.3, ge=0.0, le=1.0, description="rho: staleness share of P_replay")
     beta: float = Field(0.3, gt=0.0, description="beta: temperature of the rank prioritisation")
@@ -76,7 +99,12 @@ class PLRParams(PluginParams):
     min_fill: int | None = Field(
         None, ge=1, description="levels needed before replay starts (default: buffer_size)"
     )
-    lam: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda of the score")
+    lam: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda of the gae score")
+    score: Literal["max_mc", "gae"] = Field(
+        "max_mc",
+        description="gae: mean positive GAE (Jiang et al.); max_mc: mean positive "
+        "R_max - V(s_t) over the episode's states (the paper's reference code)",
+    )
 
 
 class PLR(Curriculum[PLRParams]):
@@ -84,9 +112,17 @@ class PLR(Curriculum[PLRParams]):
 
     display_name = "PLR"
     needs_transitions = True
-    requires = ("value_fn",)  # GAE scores from the agent's critic
+    requires = ("value_fn",)  # both scores read the agent's critic
     state_fields = (
-        *("levels", "scores", "last_sampled", "clock", "n_replayed", "n_new"),  # the buffer
+        *(
+            "levels",
+            "scores",
+            "max_returns",
+            "last_sampled",
+            "clock",
+            "n_replayed",
+            "n_new",
+        ),  # the buffer
         # the steps of the episodes in flight, scored when they end
         *("_obs_steps", "_rew_steps", "_base", "_now", "_start", "_scored"),
     )
@@ -96,6 +132,7 @@ class PLR(Curriculum[PLRParams]):
         d = ctx.space.dim
         self.levels = np.zeros((0, d))
         self.scores = np.zeros(0)
+        self.max_returns = np.zeros(0)  # per level, the highest discounted return seen (max_mc)
         self.last_sampled = np.zeros(0, dtype=np.int64)
         self.clock = 0  # levels sampled so far: the staleness clock c
         self.n_replayed = 0
@@ -192,26 +229,41 @@ class PLR(Curriculum[PLRParams]):
             next_values = np.append(values[1:], v_last if truncated else 0.0)
             terminal = np.zeros(n)
             terminal[-1] = 0.0 if truncated else 1.0
-            adv = gae(rew, values, next_values, terminal, self.ctx.gamma, self.params.lam)
-            self._add_level(context, positive_value_loss(adv))
+            ret = float(np.sum(rew * self.ctx.gamma ** np.arange(n)))
+            i = self._level_index(context)
+            best = ret if i is None else max(float(self.max_returns[i]), ret)
+            if self.params.score == "gae":
+                adv = gae(rew, values, next_values, terminal, self.ctx.gamma, self.params.lam)
+                score = positive_value_loss(adv)
+            else:  # max_mc over V(s_0) .. V(s_T), as the reference code
+                score = max_mc_score(best, np.append(values, v_last))
+            self._keep(context, i, score, best)
 
-    def _add_level(self, context: np.ndarray, score: float) -> None:
+    def _level_index(self, context: np.ndarray) -> int | None:
+        """The buffer slot holding context (a replayed level), or None."""
+        if not len(self.levels):
+            return None
+        tol = 1e-6 * (self.ctx.space.high - self.ctx.space.low)
+        same = np.all(np.abs(self.levels - context) <= tol, axis=1)
+        return int(np.argmax(same)) if same.any() else None
+
+    def _keep(self, context: np.ndarray, i: int | None, score: float, best: float) -> None:
+        """Rescore buffer slot i, or add a new level if there is room or it beats the worst."""
         self._scored.append(score)
-        if len(self.levels):
-            tol = 1e-6 * (self.ctx.space.high - self.ctx.space.low)
-            same = np.all(np.abs(self.levels - context) <= tol, axis=1)
-            if same.any():
-                self.scores[np.argmax(same)] = score
-                return
+        if i is not None:
+            self.scores[i], self.max_returns[i] = score, best
+            return
         if len(self.levels) < self.params.buffer_size:
             self.levels = np.concatenate([self.levels, context[None]])
             self.scores = np.append(self.scores, score)
+            self.max_returns = np.append(self.max_returns, best)
             self.last_sampled = np.append(self.last_sampled, self.clock)
             return
         worst = int(np.argmin(self.scores))
         if score > self.scores[worst]:
             self.levels[worst] = context
             self.scores[worst] = score
+            self.max_returns[worst] = best
             self.last_sampled[worst] = self.clock
 
     def update(self, batch: EpisodeBatch) -> dict[str, Any]:
@@ -242,6 +294,13 @@ class PLR(Curriculum[PLRParams]):
             out[replay] = self.levels[rng.choice(len(probs), size=int(replay.sum()), p=probs)]
             extra["replay_probabilities"] = probs
         return Snapshot(particles=out, extra=extra)
+
+    def load_state_dict(self, state: Mapping[str, object]) -> None:
+        # Checkpoints written before the max_mc score kept no best returns; gae never reads them.
+        if "max_returns" not in state:
+            n_levels = len(np.asarray(state.get("levels", ())))
+            state = {**state, "max_returns": np.zeros(n_levels)}
+        super().load_state_dict(state)
 
     def episodes_abandoned(self) -> None:
         """The loop reset every slot: the steps of episodes in flight belong to no episode."""
