@@ -99,12 +99,12 @@ class PLRParams(PluginParams):
     min_fill: int | None = Field(
         None, ge=1, description="levels needed before replay starts (default: buffer_size)"
     )
-    lam: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda of the gae score")
     score: Literal["max_mc", "gae"] = Field(
         "max_mc",
-        description="gae: mean positive GAE (Jiang et al.); max_mc: mean positive "
-        "R_max - V(s_t) over the episode's states (the paper's reference code)",
+        description="max_mc: mean positive R_max - V(s_t) over the episode's states (the "
+        "paper's reference code); gae: mean positive GAE advantage (Jiang et al.)",
     )
+    lam: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda of the gae score")
 
 
 class PLR(Curriculum[PLRParams]):
