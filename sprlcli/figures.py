@@ -32,7 +32,8 @@ if TYPE_CHECKING:
     from sprlcli.experiment import Experiment, RunRecord
 
 # Colour-blind-safe (Okabe-Ito and Tol) colours, one per bundled curriculum. The self-paced
-# family gets the strong ones; the baselines the muted ones.
+# family gets the strong ones; the baselines the muted ones, and dashed lines (DASHED), so that
+# eleven curves stay apart where two colours are close (NP-SPRL's green and PLR's teal).
 PALETTE = {
     "wb_sprl": "#D55E00",
     "g_sprl": "#0072B2",
@@ -42,12 +43,13 @@ PALETTE = {
     "random": "#999999",
     "alp_gmm": "#E69F00",
     "goal_gan": "#56B4E9",
-    "acl": "#882255",
+    "acl": "#999933",
     "plr": "#44AA99",
     "vds": "#AA4499",
 }
+DASHED = frozenset({"alp_gmm", "goal_gan", "acl", "plr", "vds"})
 # Further curricula (third-party plugins) get a colour from their name, so it is stable too.
-_EXTRA = ("#332288", "#117733", "#999933", "#DDCC77", "#661100", "#6699CC", "#AA4466", "#4477AA")
+_EXTRA = ("#332288", "#117733", "#882255", "#DDCC77", "#661100", "#6699CC", "#AA4466", "#4477AA")
 
 METRIC_LABELS = {
     "discounted_return": "discounted return",
@@ -186,6 +188,7 @@ def plot_curves(exp: Experiment, out_dir: Path) -> list[Path]:
                         marker="o" if len(steps) < 4 else None,
                         label=curriculum_label(c),
                         lw=1.6,
+                        ls="--" if c in DASHED else "-",
                     )
                     ax.fill_between(steps, mean - sem, mean + sem, color=color, alpha=0.2, lw=0)
                 ax.set_xlabel("environment steps")
