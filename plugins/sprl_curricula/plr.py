@@ -15,8 +15,8 @@ A level's score is its last episode's, by one of two rules (``score``):
   advantages (lambda ``lam``).
 
 V is the agent's critic. On the point-mass paper budget ``gae`` stays below Default on the
-target (success 0.07 over 5 seeds) while ``max_mc`` learns both gates, as the paper reports
-(docs/results/point_mass-paper). Unlike the reference code, replay waits until ``min_fill``
+target (success 0.12 over 10 seeds) while ``max_mc`` learns both gates (0.85), as the paper
+reports (docs/results/point_mass-paper). Unlike the reference code, replay waits until ``min_fill``
 levels are in the buffer and staleness counts sampled levels, as in Jiang et al.
 """
 
