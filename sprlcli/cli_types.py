@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 
-def path(text: str) -> Path:
+def path(text: str | Path) -> Path:
     """A path that refuses the empty string: pathlib reads "" as ".", so ``--out ""`` (an unset
     shell variable) would otherwise write into, or read from, the working directory."""
     if isinstance(text, Path):  # a default, already a path

@@ -624,6 +624,6 @@ def settings_drift(
 
 def settings_added(trained: Mapping[str, Any], now: Mapping[str, Any]) -> list[str]:
     """``key=value`` for each dotted key of ``now`` that ``trained`` lacks: a parameter the
-    run's plugins gained since it was trained, which a resume sets to its default."""
+    run's plugins gained since it was trained (at its default), or one added to config.yaml."""
     old = _flat(trained)
     return [f"{k}={excerpt(v)}" for k, v in _flat(now).items() if k not in old]

@@ -126,8 +126,9 @@ def refuse_changed_config(
     added = cfgmod.settings_added(trained, now) if resolved else []
     if added:
         run.notes.append(
-            f"{checkpoint} was trained before sprl had {', '.join(added)}; the run continues "
-            "with these defaults (a new parameter's default may change how it trains)."
+            f"{checkpoint} was trained with settings that lack {', '.join(added)}; the run "
+            "continues with these values (a parameter a plugin gained since, at its default, "
+            "or one added to config.yaml): check that they train as the run did."
         )
     drift = cfgmod.settings_drift(trained, now, missing_ok=not resolved)
     if drift:

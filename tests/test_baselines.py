@@ -398,15 +398,37 @@ def test_plr_max_mc_scores_a_replayed_level_against_its_best_return():
     assert cur.scores[0] == pytest.approx(best - 0.5)
 
 
-def test_plr_resumes_a_checkpoint_written_before_max_mc():
-    cur = PLR(PLR.Params(), make_ctx(0, value_fn=lambda o: np.zeros(len(o))))
+def test_plr_resumes_a_checkpoint_written_before_max_mc_only_with_the_gae_score():
+    """A checkpoint without best returns was trained with gae (the only score then): it resumes
+    under score gae, and under max_mc it is a ConfigError saying what to set."""
+    from sprlcli.errors import ConfigError
+
+    cur = PLR(PLR.Params(score="gae"), make_ctx(0, value_fn=lambda o: np.zeros(len(o))))
     drive_plr(cur, 50)
     state = cur.state_dict()
     del state["max_returns"]
-    again = PLR(PLR.Params(), make_ctx(1, value_fn=lambda o: np.zeros(len(o))))
+    again = PLR(PLR.Params(score="gae"), make_ctx(1, value_fn=lambda o: np.zeros(len(o))))
     again.load_state_dict(state)
     np.testing.assert_array_equal(again.levels, cur.levels)
+    np.testing.assert_array_equal(again.scores, cur.scores)
     assert again.max_returns.shape == (len(cur.levels),)
+    with pytest.raises(ConfigError, match="score: gae"):
+        PLR(PLR.Params(), make_ctx(1, value_fn=lambda o: np.zeros(len(o)))).load_state_dict(state)
+
+
+def test_plr_max_mc_with_negative_returns():
+    """Returns below 0 (pick-and-place's -1 per step): a new level's best return is its own
+    return, not 0, so it scores R - V, not -V."""
+    vf = lambda o: np.full(len(o), -5.0)  # noqa: E731
+    cur = PLR(PLR.Params(score="max_mc"), make_ctx(0, value_fn=vf, horizon=3))
+    c = np.array([[1.0, 2.0]])
+    for t in range(3):
+        obs = np.array([[1.0, 2.0, t]])
+        cur.observe_transitions(obs, np.zeros((1, 2)), np.full(1, -1.0),
+                                obs + [0, 0, 1], np.array([t == 2]), c)  # fmt: skip
+    ret = -(1 + 0.95 + 0.95**2)
+    assert cur.max_returns[0] == pytest.approx(ret)
+    assert cur.scores[0] == pytest.approx(ret + 5.0)
 
 
 def test_plr_bootstraps_only_at_the_time_limit():

@@ -552,7 +552,7 @@ def test_a_resume_names_the_parameters_added_since_the_run_was_trained(run_copy,
     run, cfg, session = prepare_resume(run_copy, 3, ["test"])
     run.unlock()
     assert session is not None
-    (note,) = [n for n in run.notes if "was trained before sprl had" in n]
+    (note,) = [n for n in run.notes if "was trained with settings that lack" in n]
     assert f"agent.params.n_epochs={cfg.agent.params['n_epochs']}" in note
 
 

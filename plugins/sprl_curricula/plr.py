@@ -29,6 +29,7 @@ import numpy as np
 from pydantic import Field
 
 from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
+from sprlcli.errors import ConfigError
 
 
 def gae(
@@ -296,10 +297,17 @@ class PLR(Curriculum[PLRParams]):
         return Snapshot(particles=out, extra=extra)
 
     def load_state_dict(self, state: Mapping[str, object]) -> None:
-        # Checkpoints written before the max_mc score kept no best returns; gae never reads them.
+        # A checkpoint without best returns was written before `score` existed, so it was
+        # trained with gae; continuing it under max_mc would switch the score mid-run.
         if "max_returns" not in state:
+            if self.params.score != "gae":
+                raise ConfigError(
+                    "this PLR checkpoint was trained with the gae score (it keeps no best "
+                    "returns: sprl before PLR's `score` parameter); to resume it, set "
+                    "`score: gae` under curriculum.params in the run's config.yaml."
+                )
             n_levels = len(np.asarray(state.get("levels", ())))
-            state = {**state, "max_returns": np.zeros(n_levels)}
+            state = {**state, "max_returns": np.full(n_levels, -np.inf)}  # gae never reads them
         super().load_state_dict(state)
 
     def episodes_abandoned(self) -> None:
