@@ -7,11 +7,9 @@ from pathlib import Path
 import typer
 
 
-def path(text: str | Path) -> Path:
+def path(text: str) -> Path:
     """A path that refuses the empty string: pathlib reads "" as ".", so ``--out ""`` (an unset
     shell variable) would otherwise write into, or read from, the working directory."""
-    if isinstance(text, Path):  # a default, already a path
-        return text
     if text == "":
         raise typer.BadParameter("is empty; give a path (. for the working directory)")
     return Path(text)

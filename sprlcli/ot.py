@@ -216,6 +216,8 @@ def _snap_whole_rows(plan: np.ndarray, a: np.ndarray, rtol: float = 1e-9) -> np.
 
 
 def _exact(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+    from scipy.spatial.distance import cdist
+
     if x.shape[1] == 1:
         return _exact_1d(x, y, a, b)
     # Targets such as the point-mass mu2 (500 samples of 2 atoms) or WB-SPRL's p_J
@@ -231,7 +233,8 @@ def _exact(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[
     merged_y, merged_b = merge_duplicates(y, b)
     merged = len(merged_y) < len(y)
     if merged:
-        plan, cost, warning = _emd(x, merged_y, a, merged_b)
+        cost = cdist(x, merged_y, "sqeuclidean")
+        plan, warning = _emd(a, merged_b, cost)
         if not warning:
             plan = _snap_whole_rows(plan, a)
             return _barycentric_projection(plan @ merged_y, plan.sum(axis=1), x), float(
@@ -241,36 +244,25 @@ def _exact(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[
         # columns): the network simplex can cycle at the optimum without certifying it
         # (tests/test_ot.py has such a case from a CURROT run). The unmerged LP is the same
         # problem and does not.
-    plan, cost, warning = _emd(x, y, a, b)
+    cost = cdist(x, y, "sqeuclidean")
+    plan, warning = _emd(a, b, cost)
     if warning:
         # A last resort for a degenerate unmerged LP: break the ties with a perturbation of
         # the costs at 1e-12 of their range (fixed seed), which leaves the plan optimal for
         # the given costs up to that much.
         rng = np.random.default_rng(0)
         jitter = 1e-12 * max(float(cost.max()), 1e-300) * rng.random(cost.shape)
-        plan, _, warning = _emd(x, y, a, b, cost + jitter)
+        plan, warning = _emd(a, b, cost + jitter)
         if warning:
             raise RuntimeError(f"exact OT (ot.emd) did not converge: {warning}")
     return _barycentric_projection(plan @ y, plan.sum(axis=1), x), float(np.sum(plan * cost))
 
 
-def _emd(
-    x: np.ndarray,
-    y: np.ndarray,
-    a: np.ndarray,
-    b: np.ndarray,
-    cost: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, str | None]:
-    """POT's network simplex on the squared-Euclidean costs (or ``cost``): the plan, the
-    unperturbed costs and POT's warning (None when it certified optimality)."""
-    from scipy.spatial.distance import cdist
-
-    sq = cdist(x, y, "sqeuclidean")
+def _emd(a: np.ndarray, b: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, str | None]:
+    """POT's network simplex: the plan and POT's warning (None when it certified optimality)."""
     # POT's default iteration cap (1e5) stops short of optimality beyond ~1000 particles.
-    plan, log = _pot().emd(
-        a, b, sq if cost is None else cost, numItermax=max(100_000, 50 * sq.size), log=True
-    )
-    return plan, sq, log.get("warning") or None
+    plan, log = _pot().emd(a, b, cost, numItermax=max(100_000, 50 * cost.size), log=True)
+    return plan, log.get("warning") or None
 
 
 def _cell_count(x: np.ndarray, lo: np.ndarray, side: float) -> int:

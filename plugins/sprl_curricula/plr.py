@@ -115,15 +115,8 @@ class PLR(Curriculum[PLRParams]):
     needs_transitions = True
     requires = ("value_fn",)  # both scores read the agent's critic
     state_fields = (
-        *(
-            "levels",
-            "scores",
-            "max_returns",
-            "last_sampled",
-            "clock",
-            "n_replayed",
-            "n_new",
-        ),  # the buffer
+        # the buffer
+        *("levels", "scores", "max_returns", "last_sampled", "clock", "n_replayed", "n_new"),
         # the steps of the episodes in flight, scored when they end
         *("_obs_steps", "_rew_steps", "_base", "_now", "_start", "_scored"),
     )
