@@ -168,6 +168,14 @@ def train(
         int | None,
         typer.Option(help="Episodes per evaluation. \\[default: the env's protocol]"),
     ] = None,
+    eval_target: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--eval-target",
+            help="Also evaluate on this named target of the env, with the contexts a run on it "
+            "would draw (columns eval_TARGET_METRIC); repeatable.",
+        ),
+    ] = None,
     checkpoint_every: Annotated[
         int | None,
         typer.Option(
@@ -248,6 +256,7 @@ def train(
         n_offset=n_offset,
         eval_every=eval_every,
         eval_episodes=eval_episodes,
+        eval_targets=eval_target or None,
         checkpoint_every=checkpoint_every,
         device=device,
         loggers=logger,

@@ -117,6 +117,11 @@ class TrainSection(_Strict):
         default=5, ge=0, description="iterations between evaluations (0: only last)"
     )
     eval_episodes: Int | None = Field(default=None, ge=1, description="None: the env protocol's")
+    eval_targets: list[str] = Field(
+        default_factory=list,
+        description="further named targets of the env each evaluation also reports, as a run "
+        "on that target would evaluate it (columns eval_<target>_<metric>)",
+    )
     checkpoint_every: Int = Field(default=1, ge=1)
     threads: Int = Field(default=1, ge=1, description="torch intra-op threads")
     device: Device = Field(
@@ -490,6 +495,7 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
             f"unknown target '{target}' for env '{cfg.env.name}' (env.target in {where})."
             f"{did_you_mean(target, targets)} Allowed: {', '.join(targets)}."
         )
+    _check_eval_targets(cfg.train.eval_targets, target, targets, env, cfg.env.name, where)
     agent_name = cfg.agent.name or env_cls.default_agent
     if not agent_name:
         raise ConfigError(
@@ -523,6 +529,40 @@ def resolve(cfg: RunConfig, where: str) -> RunConfig:
         curriculum=PluginSection(name=cfg.curriculum.name, params=cur_params),
         train=train,
     )
+
+
+def protocol_extra_targets(cfg: RunConfig) -> tuple[str, ...]:
+    """The targets every evaluation of ``cfg``'s env reports beyond the run's own (its
+    protocol's ``extra_targets``); builds the env."""
+    env_cls = registry.load("envs", cfg.env.name)
+    with registry.building("envs", cfg.env.name):
+        return tuple(env_cls.from_params(cfg.env.params).evaluation().extra_targets)
+
+
+def _check_eval_targets(
+    names: list[str], target: str, targets: Mapping[str, Any], env: Any, env_name: str, where: str
+) -> None:
+    """``train.eval_targets`` name other targets of the env, once each, none evaluated already
+    (the run's own target and the env protocol's extra targets are on every evaluation)."""
+    extras = env.evaluation().extra_targets
+    for name in names:
+        if name not in targets:
+            raise ConfigError(
+                f"train.eval_targets in {where}: env '{env_name}' has no target "
+                f"{excerpt(name)}.{did_you_mean(name, targets)} Allowed: {', '.join(targets)}."
+            )
+        if name == target or name in extras or names.count(name) > 1:
+            why = (
+                "is the run's own target"
+                if name == target
+                else "is named twice"
+                if names.count(name) > 1
+                else f"is evaluated on every run of env '{env_name}' already (its protocol's "
+                "extra targets)"
+            )
+            raise ConfigError(
+                f"train.eval_targets in {where}: '{name}' {why}; name each further target once."
+            )
 
 
 def _check_iteration(
@@ -592,6 +632,9 @@ def trained_settings(cfg: RunConfig) -> dict[str, Any]:
     data = cfg.model_dump(mode="json")
     for key in ("iterations", "device", "loggers"):
         data["train"].pop(key, None)
+    if not data["train"].get("eval_targets"):
+        # Runs trained before the field existed resume without a note about it.
+        data["train"].pop("eval_targets", None)
     return data
 
 

@@ -22,8 +22,8 @@ def evaluate_run(
     target: str | None = None,
     stochastic: bool = False,
 ) -> dict[str, Any]:
-    """Metrics per target: the run's target first, then the env's extra targets, or only
-    ``target`` (any target the env names).
+    """Metrics per target: the run's target first, then the env's extra targets and the
+    run's ``train.eval_targets``, or only ``target`` (any target the env names).
 
     Per target: the metrics of :meth:`EvalResult.metrics` (means) and ``spread``: mean, std
     and standard error over episodes of the per-episode metrics. ``stochastic`` samples the
@@ -57,7 +57,7 @@ def evaluate_run(
         else:
             if cfg.env.target is None:  # sprl train stores the resolved config: it names one
                 raise ConfigError(f"{run.config_path} names no env.target; train the run again.")
-            names = target_names(cfg.env.target, protocol)
+            names = [*target_names(cfg.env.target, protocol), *cfg.train.eval_targets]
         deterministic = protocol.deterministic and not stochastic
         found = evaluate_targets(
             session.env,

@@ -35,7 +35,7 @@ from sprlcli.api import (
 )
 from sprlcli.config import RunConfig, trained_settings
 from sprlcli.errors import ConfigError, Interrupted, reason
-from sprlcli.evaluation import evaluate_targets, target_names
+from sprlcli.evaluation import EvalResult, evaluate_targets, target_names
 from sprlcli.runs import RunDir, save_snapshot_npz
 from sprlcli.vecenv import CurriculumVecEnv
 
@@ -204,17 +204,30 @@ class Session:
 
     def evaluate_now(self) -> dict[str, float]:
         """The metrics of an evaluation now: ``eval_<metric>`` on the run's target, then
-        ``eval_<target>_<metric>`` on each of the env's extra targets."""
+        ``eval_<target>_<metric>`` on each of the env's extra targets and on each of
+        ``train.eval_targets``.
+
+        An ``eval_targets`` target is evaluated with the contexts a run on that target would
+        draw (its own position 0 of :func:`evaluate_targets`): a run that trains the same
+        policy on every target (a curriculum with ``uses_target = False``) then reports, for
+        each, exactly what a separate run on it would (``sprl reproduce``'s shared runs).
+        """
         protocol = self.env.evaluation()
-        results = evaluate_targets(
-            self.env,
-            lambda obs: self.agent.predict(obs, deterministic=protocol.deterministic),
-            target_names(_resolved(self.cfg.env.target, "env.target"), protocol),
-            protocol,
-            (self.streams.evaluation, self.iteration),
-            self.cfg.train.eval_episodes,
-            env_name=self.cfg.env.name,
-        )
+
+        def evaluate(names: list[str]) -> dict[str, EvalResult]:
+            return evaluate_targets(
+                self.env,
+                lambda obs: self.agent.predict(obs, deterministic=protocol.deterministic),
+                names,
+                protocol,
+                (self.streams.evaluation, self.iteration),
+                self.cfg.train.eval_episodes,
+                env_name=self.cfg.env.name,
+            )
+
+        results = evaluate(target_names(_resolved(self.cfg.env.target, "env.target"), protocol))
+        for name in self.cfg.train.eval_targets:
+            results.update(evaluate([name]))
         out: dict[str, float] = {}
         for j, (name, res) in enumerate(results.items()):
             prefix = "eval_" if j == 0 else f"eval_{name}_"

@@ -34,6 +34,8 @@ def test_train_writes_a_complete_run_dir(sprl, tmp_path):
         "random",
         "--iterations",
         "2",
+        "--eval-target",
+        "mu2",
         "--out",
         str(run),
         *SMALL,
@@ -50,6 +52,7 @@ def test_train_writes_a_complete_run_dir(sprl, tmp_path):
     rows = read_rows(run)
     assert [r["iteration"] for r in rows] == ["1", "2"]
     assert "eval_discounted_return" in rows[-1] and rows[-1]["eval_discounted_return"] != ""
+    assert cfg["train"]["eval_targets"] == ["mu2"] and rows[-1]["eval_mu2_episodes"] == "8"
     for k in range(3):  # p_0 and one snapshot per iteration, in the barycenter's format
         with np.load(run / "snapshots" / f"iter_{k:05d}.npz", allow_pickle=False) as z:
             assert z["particles"].shape == (500, 2)
@@ -61,6 +64,7 @@ def test_train_writes_a_complete_run_dir(sprl, tmp_path):
     assert "discounted_return" in ev.stdout and "mu1" in ev.stdout
     ev_json = json.loads(sprl("evaluate", str(run), "--episodes", "6", "--json").stdout)
     assert ev_json["targets"]["mu1"]["episodes"] == 6.0
+    assert list(ev_json["targets"]) == ["mu1", "mu2"]  # the run's eval_targets too
 
 
 def test_same_seed_same_metrics(sprl, tmp_path):

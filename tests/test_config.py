@@ -54,6 +54,13 @@ def test_file_then_flags_then_set(tmp_path: Path):
         (["train.iteratons=3"], "did you mean 'iterations'"),
         (["train.iterations=zero"], "train.iterations"),
         (["env.target=mu3"], "Allowed: mu1, mu2"),
+        (["train.eval_targets=[mu3]"], "train.eval_targets in test: env 'point_mass' has no"),
+        (["env.target=mu1", "train.eval_targets=[mu1]"], "'mu1' is the run's own target"),
+        (["env.target=mu1", "train.eval_targets=[mu2, mu2]"], "'mu2' is named twice"),
+        (
+            ["env.name=maze", "train.eval_targets=[feasible]"],
+            "evaluated on every run of env 'maze' already",
+        ),
     ],
 )
 def test_bad_values_are_config_errors(sets, needle):
@@ -82,3 +89,11 @@ def test_set_values_are_parsed_as_yaml():
     assert cfgmod.parse_set("a=true") == (["a"], True)
     with pytest.raises(ConfigError):
         cfgmod.parse_set("no_equals_sign")
+
+
+def test_eval_targets_resolve_and_only_a_set_one_enters_the_trained_settings():
+    cfg = resolve(["env.target=mu1", "train.eval_targets=[mu2]"])
+    assert cfg.train.eval_targets == ["mu2"]
+    assert cfgmod.trained_settings(cfg)["train"]["eval_targets"] == ["mu2"]
+    # A run trained before the field existed resumes without a note about it.
+    assert "eval_targets" not in cfgmod.trained_settings(resolve())["train"]
