@@ -573,6 +573,11 @@ class Curriculum(abc.ABC, Generic[P]):
     state_fields: ClassVar[tuple[str, ...]] = ()
     # Set True to receive every transition through observe_transitions (VDS needs them).
     needs_transitions: ClassVar[bool] = False
+    # Set False when the curriculum never reads ctx.target (Random, ALP-GMM, ...): its runs
+    # on different targets then train the same policy, so `sprl reproduce` trains one run per
+    # seed and evaluates it on each target (docs/reproductions.md, "Shared runs"). A plugin
+    # kit check (sprlcli.testing) builds it on two targets and compares what it draws.
+    uses_target: ClassVar[bool] = True
     # The name tables and figures show (e.g. "WB-SPRL"); empty: the entry-point name.
     display_name: ClassVar[str] = ""
     # CurriculumContext fields it cannot work without (e.g. "value_fn"); the training loop

@@ -32,7 +32,7 @@ from sprlcli.config import RunConfig
 from sprlcli.errors import ConfigError, PluginError, excerpt, reason
 from sprlcli.launch import Task
 from sprlcli.runs import RunDir, RunState
-from sprlcli.specs import RunSpec, Spec
+from sprlcli.specs import EVAL_METRICS, RunSpec, Spec
 
 EXPERIMENT_FILE = "experiment.json"
 SPEC_COPY = "spec.yaml"
@@ -41,6 +41,16 @@ LOCK_FILE = ".lock"
 
 
 # --------------------------------------------------------------------------- the plan
+
+
+@dataclass(frozen=True)
+class View:
+    """One result of the experiment that a planned run gives: an expanded run of the spec
+    (``target/curriculum/seed``). The views of a shared run on its further targets read its
+    ``eval_<eval_target>_*`` columns as ``eval_*``."""
+
+    run: RunSpec
+    eval_target: str | None = None
 
 
 @dataclass
@@ -53,11 +63,17 @@ class PlannedRun:
     done: int = 0  # finished iterations
     cfg: RunConfig | None = None  # None only when a plugin it needs is missing
     reason: str = ""  # why it is missing
+    shared: list[View] = field(default_factory=list)  # a shared run's views, one per target
 
     @property
     def to_run(self) -> bool:
         """Whether the launcher has work for it (start, restart or resume)."""
         return self.state not in (RunState.COMPLETE, RunState.MISSING)
+
+    @property
+    def views(self) -> list[View]:
+        """The results this run gives: itself, or a shared run's one per target."""
+        return self.shared or [View(self.run)]
 
 
 @dataclass
@@ -73,9 +89,15 @@ class Plan:
     spec_yaml: str | None = None
     base_name: str = ""  # the spec's name before --with renamed it
     additions: list[str] = field(default_factory=list)  # curricula added with --with
+    base: Path | None = None  # with --with: the experiment whose complete runs are reused
 
     def count(self, state: RunState) -> int:
         return sum(r.state is state for r in self.runs)
+
+    @property
+    def results(self) -> int:
+        """How many results (target x curriculum x seed) the runs give."""
+        return sum(len(r.views) for r in self.runs if r.state is not RunState.MISSING)
 
     def tasks(self, argv: list[str]) -> list[Task]:
         """The launcher's tasks: every run with work left (``argv`` goes into meta.json)."""
@@ -116,6 +138,90 @@ def comparable(cfg: RunConfig) -> dict[str, Any]:
     return data
 
 
+# --------------------------------------------------------------------------- shared runs
+
+SHARED_JOIN = "+"  # a shared run's id: mu1+mu2/random/seed0
+
+
+def _untargeted(cfg: RunConfig) -> str:
+    data = cfg.model_dump(mode="json")
+    data["env"].pop("target", None)
+    return json.dumps(data, sort_keys=True)
+
+
+def shareable(
+    spec: Spec, runs: list[RunSpec], resolved: dict[tuple[str, str], RunConfig]
+) -> dict[str, list[RunSpec]]:
+    """``run_id -> group``: the runs that one training can stand for, each group in target order.
+
+    A curriculum that never reads the target (``Curriculum.uses_target`` False) trains the
+    same policy on every target: its runs of one seed share a training when their resolved
+    configs differ only in ``env.target`` (not, e.g., in a target's ``env_params``), they name
+    distinct env targets, and none of those is one of the env protocol's extra targets
+    (which every evaluation reports already). ``spec.share_runs`` False shares nothing.
+    """
+    from sprlcli import config as cfgmod
+    from sprlcli import registry
+
+    if not spec.share_runs:
+        return {}
+    by_seed: dict[tuple[str, int], list[RunSpec]] = {}
+    for r in runs:
+        if (r.target, r.curriculum) in resolved:
+            by_seed.setdefault((r.curriculum, r.seed), []).append(r)
+    target_free: dict[str, bool] = {}
+    extras: dict[str, tuple[str, ...]] = {}
+    out: dict[str, list[RunSpec]] = {}
+    for (curriculum, _), members in by_seed.items():
+        if len(members) < 2:
+            continue
+        if curriculum not in target_free:
+            target_free[curriculum] = not registry.load("curricula", curriculum).uses_target
+        if not target_free[curriculum]:
+            continue
+        classes: dict[str, list[RunSpec]] = {}
+        for r in members:
+            classes.setdefault(_untargeted(resolved[(r.target, curriculum)]), []).append(r)
+        for group in classes.values():
+            cfgs = [resolved[(r.target, curriculum)] for r in group]
+            env_targets = [c.env.target for c in cfgs]
+            if len(group) < 2 or len(set(env_targets)) < len(group):
+                continue
+            env_key = json.dumps(cfgs[0].env.model_dump(mode="json"), sort_keys=True)
+            if env_key not in extras:
+                extras[env_key] = cfgmod.protocol_extra_targets(cfgs[0])
+            if set(env_targets) & set(extras[env_key]):
+                continue
+            out.update({r.run_id: group for r in group})
+    return out
+
+
+def shared_config(host: RunConfig, others: list[RunConfig]) -> RunConfig:
+    """``host`` also evaluated on the env targets of ``others`` (``train.eval_targets``)."""
+    also = [*host.train.eval_targets]
+    also += [c.env.target for c in others if c.env.target and c.env.target not in also]
+    return host.model_copy(update={"train": host.train.model_copy(update={"eval_targets": also})})
+
+
+def _separate(
+    folder: ExperimentDir, shared_id: str, group: list[RunSpec], base: Path | None
+) -> bool:
+    """Whether a shareable group stays separate runs, as an older sprl made them: some of them
+    have a checkpoint here (and the shared run has none), or, for ``--with``, the base
+    experiment holds some of them complete and not the shared run (so they are reused)."""
+    started = (RunState.RESUME, RunState.COMPLETE)
+    if RunDir(folder.run_path(shared_id)).state() in started:
+        return False
+    if any(RunDir(folder.run_path(r.run_id)).state() in started for r in group):
+        return True
+    if base is None:
+        return False
+    b = ExperimentDir(base)
+    if RunDir(b.run_path(shared_id)).is_complete:
+        return False
+    return any(RunDir(b.run_path(r.run_id)).is_complete for r in group)
+
+
 def plan(
     name_or_file: str,
     profile: str,
@@ -125,11 +231,18 @@ def plan(
     skip_missing: bool,
     additions: list[str] | None = None,
     claims: list[str] | None = None,
+    base: Path | None = None,
 ) -> Plan:
     """Load the spec, expand and resolve its runs, and decide what each needs.
 
     ``additions`` (``--with`` items) and ``claims`` (``--claim``) extend the spec first
-    (:mod:`sprlcli.benchmark`).
+    (:mod:`sprlcli.benchmark`); with ``additions``, ``base`` (``--base``, or the spec's own
+    default folder) is the experiment whose complete runs are reused.
+
+    The runs of a curriculum that never reads the target are shared (:func:`shareable`): one
+    run ``mu1+mu2/CURRICULUM/seedN`` trains once and is evaluated on each target, as a run on
+    it would be, so the results are the same as separate runs'. A folder that already holds
+    such runs separately (an older sprl made them) keeps them separate.
     """
     from sprlcli import benchmark
     from sprlcli import config as cfgmod
@@ -147,6 +260,7 @@ def plan(
     runs = expand(spec, profile, seed_list, only_list)
     folder = ExperimentDir(Path(out_dir) if out_dir else default_folder(spec.name, profile))
     folder.check_usable()
+    found = benchmark.check_base(base, default_folder(base_name, profile)) if added else None
     where = f"spec {spec_path}"
     # Resolve once per (target, curriculum): the seed changes nothing the plugins check.
     resolved: dict[tuple[str, str], RunConfig] = {}
@@ -170,6 +284,7 @@ def plan(
             + " ".join(lines)
             + " Install them, or pass --skip-missing to run the rest."
         )
+    groups = shareable(spec, runs, resolved)
     planned = []
     for r in runs:
         key = (r.target, r.curriculum)
@@ -177,8 +292,25 @@ def plan(
         if key in missing:
             planned.append(PlannedRun(r, path, RunState.MISSING, reason=missing[key]))
             continue
-        base = resolved[key]
-        cfg = base.model_copy(update={"train": base.train.model_copy(update={"seed": r.seed})})
+        shared: list[View] = []
+        group = groups.get(r.run_id, [])
+        shared_id = SHARED_JOIN.join(g.target for g in group) + f"/{r.curriculum}/seed{r.seed}"
+        if group and not _separate(folder, shared_id, group, found):
+            if r is not group[0]:
+                continue  # planned with the group's first run
+            others = [resolved[(g.target, g.curriculum)] for g in group[1:]]
+            config = shared_config(r.config, others)
+            r, path = (
+                RunSpec(shared_id, r.target, r.curriculum, r.seed, config),
+                folder.run_path(shared_id),
+            )
+            shared = [View(group[0])] + [
+                View(g, c.env.target) for g, c in zip(group[1:], others, strict=True)
+            ]
+            host = shared_config(resolved[key], others)
+        else:
+            host = resolved[key]
+        cfg = host.model_copy(update={"train": host.train.model_copy(update={"seed": r.seed})})
         run_dir = RunDir(path)
         state = run_dir.state()
         done = 0
@@ -191,7 +323,7 @@ def plan(
                     f"({_first_difference(a, b)}). Use another --out, or delete {path} to "
                     "run it again."
                 )
-        planned.append(PlannedRun(r, path, state, done, cfg))
+        planned.append(PlannedRun(r, path, state, done, cfg, shared=shared))
     return Plan(
         spec,
         spec_path,
@@ -201,6 +333,7 @@ def plan(
         spec_yaml=benchmark.spec_yaml(spec) if (added or claims) else None,
         base_name=base_name,
         additions=[a.name for a in added],
+        base=found,
     )
 
 
@@ -348,17 +481,18 @@ class ExperimentDir:
         for planned in plan.runs:
             if planned.state is RunState.MISSING:
                 continue
-            r = planned.run
-            runs.setdefault(
-                r.run_id,
-                {
+            for view in planned.views:
+                r = view.run
+                entry: dict[str, Any] = {
                     "run_id": r.run_id,
                     "target": r.target,
                     "curriculum": r.curriculum,
                     "seed": r.seed,
-                    "path": str(Path(RUNS_FOLDER) / r.run_id),
-                },
-            )
+                    "path": str(Path(RUNS_FOLDER) / planned.run.run_id),
+                }
+                if view.eval_target is not None:
+                    entry["eval_target"] = view.eval_target
+                runs[r.run_id] = entry  # this plan's layout wins over an earlier command's
         order = {t.name: i for i, t in enumerate(plan.spec.targets)}
         corder = {c: i for i, c in enumerate(plan.spec.curricula)}
         meta = {
@@ -404,14 +538,31 @@ class ExperimentDir:
                 ) from None
             path = confined_run_path(self.path, r.get("path"), meta_path)
             run = RunDir(path)
-            runs.append(
-                RunRecord(
-                    run_id, target, curriculum, seed, path, run.is_complete, run.read_metrics()
-                )
-            )
+            rows = run.read_metrics()
+            eval_target = r.get("eval_target")
+            if eval_target is not None:
+                if not isinstance(eval_target, str) or not eval_target:
+                    raise ConfigError(
+                        f"{meta_path}: run {run_id} names the eval_target {excerpt(eval_target)}"
+                        ", which is not a target name; `sprl reproduce` writes this file."
+                    )
+                rows = [as_target(row, eval_target) for row in rows]
+            runs.append(RunRecord(run_id, target, curriculum, seed, path, run.is_complete, rows))
         if not isinstance(meta.get("profile"), str):
             raise ConfigError(f"{meta_path} names no profile; `sprl reproduce` writes this file.")
         return Experiment(self.path, spec, meta["profile"], runs, meta)
+
+
+def as_target(row: dict[str, str], target: str) -> dict[str, str]:
+    """A metrics row of a shared run as its view on ``target`` reads it: the
+    ``eval_<target>_*`` columns become ``eval_*`` (replacing the run's own target's), the rest
+    stays."""
+    prefix = f"eval_{target}_"
+    own = {k for k in row if k.startswith("eval_") and k[5:] in EVAL_METRICS}
+    theirs = {k for k in row if k.startswith(prefix) and k not in own}
+    out = {k: v for k, v in row.items() if k not in own and k not in theirs}
+    out.update({"eval_" + k[len(prefix) :]: row[k] for k in theirs})
+    return out
 
 
 def confined_run_path(exp_dir: Path, raw: Any, meta_path: Path) -> Path:

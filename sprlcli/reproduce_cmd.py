@@ -47,6 +47,7 @@ def _print_plan(p: Plan, json_out: bool) -> None:
             "iterations_done": r.done,
             "iterations": r.run.config.train.iterations,
             "path": str(r.path),
+            "results": [v.run.run_id for v in r.views],
         }
         for r in p.runs
     ]
@@ -70,11 +71,19 @@ def _print_plan(p: Plan, json_out: bool) -> None:
     to_start = p.count(RunState.RESTART) + p.count(RunState.NEW)
     missing = p.count(RunState.MISSING)
     out.print(
-        f"{len(p.runs)} runs: {p.count(RunState.COMPLETE)} complete (skipped), "
+        f"{len(p.runs)} runs{_results_note(p)}: {p.count(RunState.COMPLETE)} complete (skipped), "
         f"{p.count(RunState.RESUME)} to resume, {to_start} to start"
         + (f", {missing} missing a plugin" if missing else "")
         + "."
     )
+
+
+def _results_note(p: Plan) -> str:
+    """`` (N results)`` when shared runs stand for more results than there are runs."""
+    shared = sum(len(r.views) > 1 for r in p.runs)
+    if not shared:
+        return ""
+    return f" for {p.results} results ({shared} shared: trained once, evaluated on each target)"
 
 
 def _stopping(state: LaunchState) -> None:
@@ -155,7 +164,7 @@ def reproduce(
 
     if base is not None and not with_:
         raise UsageError("--base only applies with --with (it says where to reuse runs from).")
-    p = plan(name_or_file, profile, seeds, only, out_dir, skip_missing, with_, claim)
+    p = plan(name_or_file, profile, seeds, only, out_dir, skip_missing, with_, claim, base)
     for planned in p.runs:
         if planned.state is RunState.MISSING:
             err.print(f"skipping {planned.run.run_id}: {planned.reason}")
@@ -163,8 +172,7 @@ def reproduce(
     def reuse() -> None:
         if not with_:
             return
-        default = default_folder(p.base_name, profile)
-        found = benchmark.check_base(base, default)
+        default, found = default_folder(p.base_name, profile), p.base
         reused = benchmark.reuse_base_runs(p, found, p.additions, dry_run) if found else []
         if not json_out:
             err.print(
@@ -187,8 +195,8 @@ def reproduce(
         skipped = p.count(RunState.COMPLETE)
         if not json_out:
             err.print(
-                f"experiment {exp}: {len(p.runs)} runs, {skipped} already complete, "
-                f"{len(tasks)} to run with {jobs} {launcher} worker(s)."
+                f"experiment {exp}: {len(p.runs)} runs{_results_note(p)}, {skipped} already "
+                f"complete, {len(tasks)} to run with {jobs} {launcher} worker(s)."
             )
         show = not json_out and err.is_terminal
         try:

@@ -280,6 +280,11 @@ class Spec(_Strict):
     claims: list[ClaimSpec] = Field(default_factory=list)
     validated_with: dict[str, str] = Field(default_factory=dict)
     plots: PlotsSpec = Field(default_factory=PlotsSpec)
+    share_runs: bool = Field(
+        True,
+        description="train a curriculum that never reads the target (uses_target False) once "
+        "per seed and evaluate that run on each target (sprlcli.experiment, shared runs)",
+    )
     notes: str = ""
 
     _seeds = field_validator("seeds", mode="before")(_seed_list)

@@ -94,6 +94,13 @@ def default_target(space: ContextSpace) -> Gaussian:
     return Gaussian(mean, np.diag((0.1 * width) ** 2), space.low, space.high)
 
 
+def far_target(space: ContextSpace) -> Gaussian:
+    """A target in the opposite corner from :func:`default_target` (the ``uses_target``
+    check builds a curriculum on both)."""
+    width = space.high - space.low
+    return Gaussian(space.low + 0.25 * width, np.diag((0.1 * width) ** 2), space.low, space.high)
+
+
 def synthetic_value(space: ContextSpace, contexts: np.ndarray) -> np.ndarray:
     """J(c) of the synthetic env: 10 at the target's mean, falling off over the box, so
     the SPRL methods' performance threshold (delta = 4) holds in part of it only."""
@@ -400,9 +407,10 @@ class _CurriculumCheck:
     def fail(self, prop: str, detail: str) -> PluginCheckError:
         return PluginCheckError(self.plugin, prop, detail)
 
-    def build(self, seed: int) -> Curriculum:
+    def build(self, seed: int, target: Distribution | None = None) -> Curriculum:
         ctx = make_curriculum_context(
             seed=seed,
+            target=target,
             env=self.env,
             horizon=self.horizon,
             action_space=self.action_space,
@@ -522,6 +530,26 @@ class _CurriculumCheck:
                 "a loaded instance and the original give different snapshots after one more update",
             )
 
+    def ignores_target(self) -> None:
+        """With ``uses_target = False``, two instances built on different targets (same seed)
+        draw the same contexts through the same episodes: ``sprl reproduce`` trains such a
+        curriculum once per seed for all targets."""
+        other = far_target(self.space)
+        a, b = self.build(self.seed), self.build(self.seed, target=other)
+        same = _same(a.sample(self.n), b.sample(self.n))
+        if same:
+            self.play(a, 2, 2)
+            self.play(b, 2, 2)
+            same = _same(a.sample(self.n), b.sample(self.n))
+            same = same and _same_snapshot(a.snapshot(), b.snapshot())
+        if not same:
+            raise self.fail(
+                "uses_target",
+                "uses_target is False, but an instance built on another target draws other "
+                "contexts: the curriculum reads ctx.target, and runs on different targets "
+                "would not train the same policy. Leave uses_target True",
+            )
+
     def empty_update(self, cur: Curriculum) -> None:
         empty = EpisodeBatch.from_records([], self.space.dim)
         try:
@@ -607,7 +635,9 @@ def check_curriculum(
       ``state_fields`` is named; a fresh instance built with another seed that loads it
       draws the same next samples and stays in lockstep through one more iteration;
     - ``observe`` and ``update`` accept an empty batch (an iteration in which no episode
-      ended).
+      ended);
+    - with ``uses_target = False``, an instance built on another target draws the same
+      contexts and snapshots through the same episodes.
     """
     plugin = _label("curriculum", cls)
     fields = [f.name for f in dataclasses.fields(CurriculumContext)]
@@ -632,6 +662,8 @@ def check_curriculum(
     check.snapshot_keeps_state(cur, twin)
     check.round_trip(cur)
     check.empty_update(twin)
+    if not cls.uses_target:
+        check.ignores_target()
 
 
 # --------------------------------------------------------------------------- envs

@@ -157,6 +157,17 @@ class _BadWeights(_Tiny):
                         weights=np.full(4, 0.3))  # fmt: skip
 
 
+class _ReadsTargetInUpdate(_Tiny):
+    """Claims to ignore the target but moves towards it at each update (its first samples
+    are the same on every target: the check must play episodes to see it)."""
+
+    uses_target = False
+
+    def update(self, batch) -> dict:
+        self.shift += float(self.ctx.target.sample(1, np.random.default_rng(0))[0, 0])
+        return {}
+
+
 class _EmptyBatchFails(_Tiny):
     def update(self, batch) -> dict:
         super().update(batch)
@@ -174,6 +185,7 @@ class _EmptyBatchFails(_Tiny):
         (_OutOfBox, "sample"),
         (_BadWeights, "snapshot"),
         (_EmptyBatchFails, "empty update"),
+        (_ReadsTargetInUpdate, "uses_target"),
     ],
 )
 def test_the_kit_names_the_plugin_and_the_broken_property(cls, prop):

@@ -450,3 +450,73 @@ def test_a_worker_ignores_signals_but_the_programs_it_starts_do_not():
     assert out.returncode == 0, out.stderr[-2000:]
     # The worker has its no-op handler; its child has SIGTERM's default and Python's Ctrl-C.
     assert out.stdout.split() == ["True", "True", "True"]
+
+
+# --------------------------------------------------------------------------- shared runs
+
+
+def two_target_spec(share: bool = True) -> dict:
+    data = tiny_spec(claims=[], seeds=1, iterations=2, eval_every=1)
+    data["targets"] = ["mu1", "mu2"]
+    data["share_runs"] = share
+    return data
+
+
+def test_a_target_free_curriculum_trains_once_and_reports_as_separate_runs(tmp_path, sprl):
+    """Random never reads the target: its mu1 and mu2 runs of a seed are one shared run,
+    evaluated on both targets, and the report is that of separate runs, number for number.
+    Default trains on the target, so its runs stay apart."""
+    shared, apart = tmp_path / "shared", tmp_path / "apart"
+    said = {}
+    for share, exp in ((True, shared), (False, apart)):
+        spec = write_spec(tmp_path, two_target_spec(share), f"tiny_{share}.yaml")
+        res = sprl("reproduce", str(spec), "--out", str(exp), "--no-plots")
+        assert res.returncode == 0, res.stderr[-3000:]
+        said[share] = " ".join(res.stderr.split())
+    assert "3 runs for 4 results (1 shared: trained once" in said[True]
+    assert "experiment" in said[False] and " 4 runs, 0 already complete" in said[False]
+    runs = sorted(
+        str(p.parent.relative_to(shared / "runs")) for p in shared.glob("runs/**/COMPLETE")
+    )
+    assert runs == ["mu1+mu2/random/seed0", "mu1/default/seed0", "mu2/default/seed0"]
+    assert len(list(apart.glob("runs/**/COMPLETE"))) == 4
+    record = {r["run_id"]: r for r in json.loads((shared / "experiment.json").read_text())["runs"]}
+    assert record["mu2/random/seed0"]["path"] == "runs/mu1+mu2/random/seed0"
+    assert record["mu2/random/seed0"]["eval_target"] == "mu2"
+    assert "eval_target" not in record["mu1/random/seed0"]
+    # the same numbers: evaluation on mu2 draws the contexts a run on mu2 draws
+    assert (shared / "results.csv").read_text() == (apart / "results.csv").read_text()
+    metrics = (shared / "runs" / "mu1+mu2" / "random" / "seed0" / "metrics.csv").read_text()
+    alone = (apart / "runs" / "mu2" / "random" / "seed0" / "metrics.csv").read_text()
+    header, row = (line.split(",") for line in metrics.splitlines()[:2])
+    header2, row2 = (line.split(",") for line in alone.splitlines()[:2])
+    assert (
+        row[header.index("eval_mu2_discounted_return")]
+        == row2[header2.index("eval_discounted_return")]
+    )
+    assert (
+        row[header.index("train_discounted_return")]
+        == row2[header2.index("train_discounted_return")]
+    )
+
+    # A folder that holds the runs separately (an older sprl made them) keeps them: sharing
+    # now is nothing to run, not a second training.
+    spec = write_spec(tmp_path, two_target_spec(True), "tiny_again.yaml")
+    dry = sprl("reproduce", str(spec), "--out", str(apart), "--dry-run", "--json")
+    assert dry.returncode == 0, dry.stderr[-2000:]
+    planned = json.loads(dry.stdout)["runs"]
+    assert {r["state"] for r in planned} == {"complete"} and len(planned) == 4
+    # --with on a base that holds them separately reuses them so; what it adds is shared.
+    dry = sprl(
+        "reproduce", str(spec), "--with", "acl", "--base", str(apart),
+        "--out", str(tmp_path / "with"), "--dry-run", "--json",
+    )  # fmt: skip
+    assert dry.returncode == 0, dry.stderr[-2000:]
+    states = {r["run_id"]: r["state"] for r in json.loads(dry.stdout)["runs"]}
+    assert states == {
+        "mu1+mu2/acl/seed0": "new",
+        "mu1/default/seed0": "reuse",
+        "mu1/random/seed0": "reuse",
+        "mu2/default/seed0": "reuse",
+        "mu2/random/seed0": "reuse",
+    }

@@ -308,3 +308,55 @@ def test_plots_contexts_must_name_curricula_of_the_spec(tmp_path):
     path.write_text(yaml.safe_dump(data))
     with pytest.raises(ConfigError, match=r"plots.contexts\[0\]: unknown curriculum 'wb_sprl'"):
         load_spec(path)
+
+
+@pytest.mark.parametrize(
+    ("name", "runs", "results", "shared"),
+    [
+        # 5 target-dependent curricula x 2 targets + 6 target-free ones once, x 10 seeds
+        ("point_mass", 160, 220, {"random", "alp_gmm", "goal_gan", "acl", "plr", "vds"}),
+        # the targets are env variants (env_params): a run on one is not a run on the other
+        ("stump_tracks", None, None, set()),
+    ],
+)
+def test_paper_profiles_share_the_runs_of_target_free_curricula(
+    tmp_path, name, runs, results, shared
+):
+    from sprlcli.experiment import plan
+
+    p = plan(name, "paper", None, None, tmp_path / "exp", skip_missing=False)
+    sharing = {r.run.curriculum for r in p.runs if len(r.views) > 1}
+    assert sharing == shared
+    if runs is not None:
+        assert (len(p.runs), p.results) == (runs, results)
+    for r in p.runs:
+        if len(r.views) > 1:
+            targets = [v.run.target for v in r.views]
+            assert r.run.run_id == f"{'+'.join(targets)}/{r.run.curriculum}/seed{r.run.seed}"
+            assert r.cfg is not None and r.cfg.train.eval_targets == targets[1:]
+            assert [v.eval_target for v in r.views] == [None, *targets[1:]]
+    assert p.results == len(expand(load_spec(bundled_specs()[name]), "paper"))
+
+
+def test_a_shared_runs_row_reads_as_a_run_on_its_other_target():
+    from sprlcli.experiment import as_target
+
+    row = {
+        "iteration": "5",
+        "train_return": "1.0",
+        "eval_discounted_return": "2.0",
+        "eval_success_rate": "0.5",
+        "eval_mu2_discounted_return": "3.0",
+        "eval_mu2_success_rate": "1.0",
+        "eval_feasible_success_rate": "0.25",  # an env's extra target stays as it is
+    }
+    assert as_target(row, "mu2") == {
+        "iteration": "5",
+        "train_return": "1.0",
+        "eval_feasible_success_rate": "0.25",
+        "eval_discounted_return": "3.0",
+        "eval_success_rate": "1.0",
+    }
+    # a target named like a metric's first word cannot take the run's own columns
+    odd = {"eval_success_rate": "0.5", "eval_success_success_rate": "1.0"}
+    assert as_target(odd, "success") == {"eval_success_rate": "1.0"}

@@ -87,6 +87,7 @@ class ACL(Curriculum[ACLParams]):
     """Exp3.S over grid cells with min/max-normalised absolute learning progress."""
 
     display_name = "ACL"
+    uses_target = False  # never reads ctx.target
     state_fields = ("w", "last_value", "r_min", "r_max", "t", "n_plays", "_log")
 
     def __init__(self, params: ACLParams, ctx: CurriculumContext) -> None:

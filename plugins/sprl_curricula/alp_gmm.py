@@ -116,6 +116,7 @@ class ALPGMM(Curriculum[ALPGMMParams]):
     """Absolute-learning-progress Gaussian mixture teacher."""
 
     display_name = "ALP-GMM"
+    uses_target = False  # never reads ctx.target
     state_fields = (
         *("hist_contexts", "hist_values", "fit_data", "n_episodes", "_fits"),  # episodes seen
         *("gmm_weights", "gmm_means", "gmm_covariances"),  # the mixture, None until fitted

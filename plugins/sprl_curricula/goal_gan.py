@@ -159,6 +159,7 @@ class GoalGAN(Curriculum[GoalGANParams]):
     """Least-squares GoalGAN with GOID labels and a success-buffer replay."""
 
     display_name = "GoalGAN"
+    uses_target = False  # never reads ctx.target
     state_fields = (
         *("generator", "discriminator", "g_opt", "d_opt", "n_trainings", "_log"),  # the GAN
         # the goals: mastered, queued, awaiting their rollouts, labelled

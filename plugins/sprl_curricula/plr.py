@@ -112,6 +112,7 @@ class PLR(Curriculum[PLRParams]):
     """Prioritized level replay over a bounded buffer of continuous contexts."""
 
     display_name = "PLR"
+    uses_target = False  # never reads ctx.target
     needs_transitions = True
     requires = ("value_fn",)  # both scores read the agent's critic
     state_fields = (

@@ -28,6 +28,7 @@ class RandomCurriculum(Curriculum[NoParams]):
     """Uniform over the context box (or the finite support)."""
 
     display_name = "Random"
+    uses_target = False  # never reads ctx.target
 
     def sample(self, n: int) -> np.ndarray:
         return self.ctx.space.uniform(n, self.rng)

@@ -114,6 +114,7 @@ class VDS(Curriculum[VDSParams]):
     """Value disagreement sampling with a TD(0)-trained Q ensemble."""
 
     display_name = "VDS"
+    uses_target = False  # never reads ctx.target
     needs_transitions = True
     requires = ("policy_fn", "initial_obs_fn")  # Q(s0, pi(s0), c) of candidate contexts
     # The ensemble and its optimiser exist once the first transitions fixed their input size;
