@@ -22,8 +22,12 @@ records its wall time and CPU time (``os.wait4``, user + system) and splits the 
 Per run it reports run / learn = wall / sum(learn_s) (goal <= 1.3) and the median per-iteration
 curriculum time over the iterations that update / the median ``learn_s`` (goal <= 0.25). From
 the runs it projects the point-mass ``paper`` profile (every curriculum x 2 targets x 10 seeds),
-``--jobs`` runs at a time on as many cores: sum of the measured walls x 20 / jobs (mu1 is
-assumed to cost what mu2 does; ``--target mu1`` measures it).
+``--jobs`` runs at a time on as many cores, as ``sprl reproduce`` plans it: a curriculum that
+reads the target trains 20 runs (mu1 is assumed to cost what mu2 does; ``--target mu1``
+measures it), one that does not (Random, ALP-GMM, GoalGAN, ACL, PLR, VDS) 10 shared runs, and
+its measured run is such a shared run (trained on mu1, evaluated on mu1 and mu2). The
+projection is the sum over curricula of measured wall x runs / jobs. ``--no-share`` plans as
+``share_runs: false`` would (20 separate runs of every curriculum).
 
 ``--n-envs N`` trains every run with N envs instead of the spec's 16 (PPO then collects the
 same 4096 steps per iteration in 4096 / N steps per env): what PPO's own cost does to the
@@ -87,24 +91,39 @@ GOAL_UPDATE_OVER_LEARN = 0.25
 
 
 def run_config(
-    curriculum: str, target: str, iterations: int | None, n_envs: int | None = None
-) -> dict[str, Any]:
-    """The spec's paper-profile config of ``curriculum`` on ``target``, seed 0, as a dict
-    (``n_envs`` overrides the spec's ``train.n_envs``)."""
-    from sprlcli import specs
+    curriculum: str,
+    target: str,
+    iterations: int | None,
+    n_envs: int | None = None,
+    share: bool = True,
+) -> tuple[dict[str, Any], int]:
+    """The config of the run ``sprl reproduce point_mass`` trains for ``curriculum`` on
+    ``target``, seed 0, as a dict (``n_envs`` overrides the spec's ``train.n_envs``), and how
+    many runs of the curriculum the paper profile trains: 20 (2 targets x 10 seeds), or 10
+    for a curriculum whose runs are shared between the targets (its run then also evaluates
+    on the other target). ``share`` False plans as ``share_runs: false`` would."""
+    from sprlcli.experiment import plan
 
-    spec = specs.load_spec(SPEC)
+    with tempfile.TemporaryDirectory(prefix="run_cost_plan_") as tmp:
+        spec = SPEC
+        if not share:
+            data = yaml.safe_load(SPEC.read_text())
+            spec = Path(tmp) / SPEC.name
+            spec.write_text(yaml.safe_dump({**data, "share_runs": False}, sort_keys=False))
+        p = plan(str(spec), "paper", None, curriculum, Path(tmp) / "exp", skip_missing=False)
     runs = [
-        r for r in specs.expand(spec, "paper", seeds=[0], only=[curriculum]) if r.target == target
+        r
+        for r in p.runs
+        if r.run.seed == 0 and any(v.run.target == target for v in r.views) and r.cfg
     ]
-    if not runs:
+    if not runs or runs[0].cfg is None:
         raise SystemExit(f"{SPEC.name} has no run of {curriculum} on {target}")
-    cfg = runs[0].config.model_dump(mode="json")
+    cfg = runs[0].cfg.model_dump(mode="json")
     if iterations is not None:
         cfg["train"]["iterations"] = iterations
     if n_envs is not None:
         cfg["train"]["n_envs"] = n_envs
-    return cfg
+    return cfg, len(p.runs)
 
 
 def train_once(cfg: dict[str, Any], work: Path) -> dict[str, Any]:
@@ -228,13 +247,16 @@ def table(records: list[dict[str, Any]], jobs: int) -> str:
         "| checkpoint s | start-up s | run / learn | median upd / learn | ckpt MiB |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    total = total_cpu = total_learn = 0.0
+    total = total_cpu = total_learn = separate = 0.0
     for r in records:
         p = r["parts"]
         e = extrapolate(p) if p["iterations"] != PAPER_ITERATIONS else p
-        total += e["wall_s"]
-        total_cpu += e["cpu_s"]
-        total_learn += e["learn_s"]
+        # Records from before shared runs (session 11) count 20 runs per curriculum.
+        count = r.get("runs_in_profile", PAPER_RUNS_PER_CURRICULUM)
+        total += e["wall_s"] * count
+        total_cpu += e["cpu_s"] * count
+        total_learn += e["learn_s"] * count
+        separate += e["cpu_s"] * PAPER_RUNS_PER_CURRICULUM
         ratio = e["wall_s"] / e["learn_s"]
         upd = p["median_curriculum_s"] / p["median_learn_s"]
         its = str(p["iterations"])
@@ -249,18 +271,28 @@ def table(records: list[dict[str, Any]], jobs: int) -> str:
             f"| {upd:.2f}{ok_upd} | {_fmt(p['checkpoint_mib'], '.2f')} |"
         )
     n = len(records)
-    runs = len(CURRICULA) * PAPER_RUNS_PER_CURRICULUM
-    projected = total / max(1, n) * runs / jobs
-    projected_cpu = total_cpu / max(1, n) * runs / jobs
+    # The mean per curriculum stands in for any curriculum not measured.
+    scale = len(CURRICULA) / max(1, n)
+    projected = total * scale / jobs
+    projected_cpu = total_cpu * scale / jobs
+    runs = round(sum(r.get("runs_in_profile", PAPER_RUNS_PER_CURRICULUM) for r in records) * scale)
     lines.append("")
     lines.append(
         f"Projected point-mass paper profile ({len(CURRICULA)} curricula x 2 targets x 10 "
-        f"seeds at {jobs} jobs on {jobs} cores, from the mean of these {n} runs): "
+        f"seeds = {len(CURRICULA) * PAPER_RUNS_PER_CURRICULUM} results from {runs} runs, at "
+        f"{jobs} jobs on {jobs} cores, from these {n} runs): "
         f"{projected / 3600:.2f} h from their wall times, {projected_cpu / 3600:.2f} h from "
         "their CPU times (what the runs need when nothing else loads the cores); PPO's "
         f"learning alone is {total_learn / total:.0%} of it, "
         f"{projected_cpu * total_learn / total / 3600:.2f} h."
     )
+    if runs != len(CURRICULA) * PAPER_RUNS_PER_CURRICULUM:
+        lines.append(
+            f"Without shared runs (share_runs: false, 20 runs of every curriculum, each costing "
+            f"what its run here cost): {separate * scale / jobs / 3600:.2f} h from the CPU "
+            "times, slightly more than such runs need, since a shared run also evaluates "
+            "the second target."
+        )
     lines.append("(x: misses the goal, run / learn <= 1.3 or median update / learn <= 0.25.)")
     return "\n".join(lines)
 
@@ -277,6 +309,11 @@ def main() -> None:
     ap.add_argument("--results", type=Path, default=Path(tempfile.gettempdir()) / "sprl_run_cost")
     ap.add_argument("--report", action="store_true", help="only print the saved results")
     ap.add_argument(
+        "--no-share",
+        action="store_true",
+        help="plan as share_runs: false (a run per target for every curriculum)",
+    )
+    ap.add_argument(
         "--label",
         default=None,
         help="what to record as the commit (default: git describe of this checkout); e.g. "
@@ -287,7 +324,9 @@ def main() -> None:
     names = [c.strip() for c in args.curricula.split(",") if c.strip()]
     if not args.report:
         for name in names:
-            cfg = run_config(name, args.target, args.iterations, args.n_envs)
+            cfg, count = run_config(
+                name, args.target, args.iterations, args.n_envs, not args.no_share
+            )
             load = os.getloadavg()
             with tempfile.TemporaryDirectory(prefix=f"run_cost_{name}_") as tmp:
                 res = train_once(cfg, Path(tmp))
@@ -295,6 +334,8 @@ def main() -> None:
                 "curriculum": name,
                 "target": args.target,
                 "n_envs": cfg["train"]["n_envs"],
+                "runs_in_profile": count,
+                "eval_targets": [cfg["env"]["target"], *cfg["train"]["eval_targets"]],
                 "parts": split(res, cfg["train"]["n_offset"]),
                 "load_before": load,
                 "load_after": os.getloadavg(),
