@@ -132,7 +132,8 @@ profiles:
   quick:
     description: >-
       The chosen per-run budget (200 x 3000 SAC steps, n_offset 25, 20 episodes every 5
-      iterations), 3 seeds, the curricula the claims compare plus Random: 12 runs.
+      iterations), 3 seeds, the curricula the claims compare plus Random: 24 results from 21
+      runs (Random's runs are shared between the two targets).
     seeds: 3
     curricula: [default, random, np_sprl, wb_sprl]
   short:
