@@ -557,6 +557,11 @@ def _render_plugin(d: dict[str, Any]) -> None:
         out.print(table)
     else:
         out.print("parameters: none")
+    if d.get("uses_target") is False:
+        out.print(
+            "target: never read; sprl reproduce trains one run per seed for all targets "
+            "and evaluates it on each (shared runs)"
+        )
     if d["kind"] != "env":
         return
     space = d["context_space"]

@@ -49,6 +49,9 @@ def describe_one(kind: str, name: str) -> dict[str, Any]:
     if kind == "envs":
         with registry.building(kind, name):  # describing builds the env with its defaults
             out.update(describe_env(cast("type[EnvPlugin]", cls)))
+    if kind == "curricula":
+        # False: sprl reproduce trains one run per seed for all targets (shared runs).
+        out["uses_target"] = bool(getattr(cls, "uses_target", True))
     return out
 
 

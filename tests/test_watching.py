@@ -253,6 +253,9 @@ def test_plugins_show_parameters_targets_and_paper_defaults(capfd):
     params = {p["name"]: p for p in cur["parameters"]}
     assert params["delta"]["default"] == 4.0 and params["delta"]["description"]
     assert "Literal" in params["estimator.kind"]["type"]  # nested models, dotted like --set
+    assert cur["uses_target"] is True
+    code, out, _ = cli(capfd, "plugins", "show", "vds")
+    assert code == 0 and "target: never read" in " ".join(out.split())
     code, out, _ = cli(capfd, "plugins", "show", "ppo")
     assert "learning_rate" in out and "--set agent.NAME=VALUE" in out
     code, _, err = cli(capfd, "plugins", "show", "wb_sprll")
