@@ -6,6 +6,7 @@ A module of its own rather than part of conftest.py: tests/plugin_pkg has a conf
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -27,3 +28,10 @@ def run_sprl(
         env=env,
         **kw,
     )
+
+
+def planned_states(*args: str | Path) -> dict[str, str]:
+    """``sprl reproduce ARGS --dry-run --json``: each planned run's id and state."""
+    dry = run_sprl(*(str(a) for a in args), "--dry-run", "--json")
+    assert dry.returncode == 0, dry.stderr[-3000:]
+    return {r["run_id"]: r["state"] for r in json.loads(dry.stdout)["runs"]}

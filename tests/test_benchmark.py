@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from cli_runner import planned_states
 from test_reproduce import tiny_spec, write_spec
 
 from sprlcli.benchmark import extend_spec, parse_claim, parse_with, spec_yaml
@@ -54,9 +55,7 @@ def test_with_trains_only_the_new_curriculum_and_the_report_ranks_it(
 
     exp = tmp_path / "mine"
     args = ["reproduce", spec, "--with", WITH, "--base", base, "--out", exp, "--no-plots"]
-    dry = sprl(*args, "--dry-run", "--json")
-    assert dry.returncode == 0, dry.stderr[-3000:]
-    states = {r["run_id"]: r["state"] for r in json.loads(dry.stdout)["runs"]}
+    states = planned_states(*args)
     assert states == {
         "mu1/default/seed0": "reuse",
         "mu1/default/seed1": "reuse",

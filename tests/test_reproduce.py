@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from cli_runner import planned_states
 from scipy import stats
 
 from sprlcli.claims import check_claim, final_value, mean_sem
@@ -507,12 +508,9 @@ def test_a_target_free_curriculum_trains_once_and_reports_as_separate_runs(tmp_p
     planned = json.loads(dry.stdout)["runs"]
     assert {r["state"] for r in planned} == {"complete"} and len(planned) == 4
     # --with on a base that holds them separately reuses them so; what it adds is shared.
-    dry = sprl(
-        "reproduce", str(spec), "--with", "acl", "--base", str(apart),
-        "--out", str(tmp_path / "with"), "--dry-run", "--json",
-    )  # fmt: skip
-    assert dry.returncode == 0, dry.stderr[-2000:]
-    states = {r["run_id"]: r["state"] for r in json.loads(dry.stdout)["runs"]}
+    states = planned_states(
+        "reproduce", spec, "--with", "acl", "--base", apart, "--out", tmp_path / "with"
+    )
     assert states == {
         "mu1+mu2/acl/seed0": "new",
         "mu1/default/seed0": "reuse",
