@@ -538,6 +538,13 @@ def _state_key(name: str) -> str:
     return name.lstrip("_")
 
 
+def target_free(cls: type) -> bool:
+    """Whether the curriculum class ``cls`` declares, in its own body, that it never reads
+    the target (``uses_target = False``). An inherited False does not count: a subclass of
+    Random that samples from ``ctx.target`` must not have its runs shared."""
+    return cls.__dict__.get("uses_target", True) is False
+
+
 def _stored(value: object) -> object:
     """What a checkpoint keeps of one state field: a copy, or the copied ``state_dict()`` of a
     field that has one (an estimator, a torch module or optimiser)."""
@@ -575,8 +582,10 @@ class Curriculum(abc.ABC, Generic[P]):
     needs_transitions: ClassVar[bool] = False
     # Set False when the curriculum never reads ctx.target (Random, ALP-GMM, ...): its runs
     # on different targets then train the same policy, so `sprl reproduce` trains one run per
-    # seed and evaluates it on each target (docs/reproductions.md, "Shared runs"). A plugin
-    # kit check (sprlcli.testing) builds it on two targets and compares what it draws.
+    # seed and evaluates it on each target (docs/reproductions.md, "Shared runs"). It counts
+    # only where a class sets it itself (target_free): a subclass that does not restate it
+    # may read the target. A plugin kit check (sprlcli.testing) builds such a curriculum on
+    # two targets and compares what it draws.
     uses_target: ClassVar[bool] = True
     # The name tables and figures show (e.g. "WB-SPRL"); empty: the entry-point name.
     display_name: ClassVar[str] = ""

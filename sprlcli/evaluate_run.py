@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from sprlcli.errors import ConfigError, did_you_mean
-from sprlcli.evaluation import evaluate_targets, target_names
+from sprlcli.evaluation import EvalResult, evaluate_targets, target_names
 from sprlcli.resume import check_stored_config
 from sprlcli.runs import RunDir
 from sprlcli.training import Session
@@ -57,17 +57,25 @@ def evaluate_run(
         else:
             if cfg.env.target is None:  # sprl train stores the resolved config: it names one
                 raise ConfigError(f"{run.config_path} names no env.target; train the run again.")
-            names = [*target_names(cfg.env.target, protocol), *cfg.train.eval_targets]
+            names = target_names(cfg.env.target, protocol)
         deterministic = protocol.deterministic and not stochastic
-        found = evaluate_targets(
-            session.env,
-            lambda obs: session.agent.predict(obs, deterministic=deterministic),
-            names,
-            protocol,
-            (seed,),
-            episodes or cfg.train.eval_episodes,
-            env_name=cfg.env.name,
-        )
+
+        def evaluate(names: list[str]) -> dict[str, EvalResult]:
+            return evaluate_targets(
+                session.env,
+                lambda obs: session.agent.predict(obs, deterministic=deterministic),
+                names,
+                protocol,
+                (seed,),
+                episodes or cfg.train.eval_episodes,
+                env_name=cfg.env.name,
+            )
+
+        found = evaluate(names)
+        if target is None:
+            # As the loop does: each eval target with the contexts `--target NAME` draws.
+            for name in cfg.train.eval_targets:
+                found.update(evaluate([name]))
         return {
             "run_dir": str(run_dir),
             "model": model,

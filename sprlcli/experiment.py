@@ -154,14 +154,14 @@ def shareable(
 ) -> dict[str, list[RunSpec]]:
     """``run_id -> group``: the runs that one training can stand for, each group in target order.
 
-    A curriculum that never reads the target (``Curriculum.uses_target`` False) trains the
+    A curriculum that never reads the target (:func:`sprlcli.api.target_free`) trains the
     same policy on every target: its runs of one seed share a training when their resolved
     configs differ only in ``env.target`` (not, e.g., in a target's ``env_params``), they name
     distinct env targets, and none of those is one of the env protocol's extra targets
     (which every evaluation reports already). ``spec.share_runs`` False shares nothing.
     """
+    from sprlcli import api, registry
     from sprlcli import config as cfgmod
-    from sprlcli import registry
 
     if not spec.share_runs:
         return {}
@@ -176,7 +176,7 @@ def shareable(
         if len(members) < 2:
             continue
         if curriculum not in target_free:
-            target_free[curriculum] = not registry.load("curricula", curriculum).uses_target
+            target_free[curriculum] = api.target_free(registry.load("curricula", curriculum))
         if not target_free[curriculum]:
             continue
         classes: dict[str, list[RunSpec]] = {}
@@ -546,6 +546,7 @@ class ExperimentDir:
                         f"{meta_path}: run {run_id} names the eval_target {excerpt(eval_target)}"
                         ", which is not a target name; `sprl reproduce` writes this file."
                     )
+                _check_eval_target(rows, eval_target, run_id, meta_path)
                 rows = [as_target(row, eval_target) for row in rows]
             runs.append(RunRecord(run_id, target, curriculum, seed, path, run.is_complete, rows))
         if not isinstance(meta.get("profile"), str):
@@ -553,15 +554,29 @@ class ExperimentDir:
         return Experiment(self.path, spec, meta["profile"], runs, meta)
 
 
+def _check_eval_target(
+    rows: list[dict[str, str]], target: str, run_id: str, meta_path: Path
+) -> None:
+    """A shared run's metrics that have evaluations must have them on ``target`` too."""
+    evaluated = [r for r in rows if r.get("eval_episodes") not in (None, "")]
+    if evaluated and not any(r.get(f"eval_{target}_episodes") not in (None, "") for r in rows):
+        raise ConfigError(
+            f"{meta_path}: run {run_id} is to be read as the evaluations on target "
+            f"{excerpt(target)} (eval_target), but its metrics.csv has no eval_{target}_* "
+            "columns. experiment.json is written by `sprl reproduce`; run the same command "
+            "again to rewrite it."
+        )
+
+
 def as_target(row: dict[str, str], target: str) -> dict[str, str]:
     """A metrics row of a shared run as its view on ``target`` reads it: the
     ``eval_<target>_*`` columns become ``eval_*`` (replacing the run's own target's), the rest
     stays."""
-    prefix = f"eval_{target}_"
-    own = {k for k in row if k.startswith("eval_") and k[5:] in EVAL_METRICS}
-    theirs = {k for k in row if k.startswith(prefix) and k not in own}
+    own = {f"eval_{m}" for m in EVAL_METRICS}
+    # Only the target's own metric columns: eval_mu_wide_return is target mu_wide's, not mu's.
+    theirs = {f"eval_{target}_{m}": f"eval_{m}" for m in EVAL_METRICS}
     out = {k: v for k, v in row.items() if k not in own and k not in theirs}
-    out.update({"eval_" + k[len(prefix) :]: row[k] for k in theirs})
+    out.update({new: row[k] for k, new in theirs.items() if k in row})
     return out
 
 

@@ -51,7 +51,9 @@ def describe_one(kind: str, name: str) -> dict[str, Any]:
             out.update(describe_env(cast("type[EnvPlugin]", cls)))
     if kind == "curricula":
         # False: sprl reproduce trains one run per seed for all targets (shared runs).
-        out["uses_target"] = bool(getattr(cls, "uses_target", True))
+        from sprlcli.api import target_free
+
+        out["uses_target"] = not target_free(cls)
     return out
 
 

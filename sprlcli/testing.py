@@ -41,6 +41,7 @@ from sprlcli.api import (
     EvalProtocol,
     PluginParams,
     Snapshot,
+    target_free,
 )
 from sprlcli.contexts import ContextSpace, Distribution, Gaussian
 
@@ -636,8 +637,9 @@ def check_curriculum(
       draws the same next samples and stays in lockstep through one more iteration;
     - ``observe`` and ``update`` accept an empty batch (an iteration in which no episode
       ended);
-    - with ``uses_target = False``, an instance built on another target draws the same
-      contexts and snapshots through the same episodes.
+    - with ``uses_target = False`` in the class's own body (:func:`sprlcli.api.target_free`),
+      an instance built on another target draws the same contexts and snapshots through the
+      same episodes.
     """
     plugin = _label("curriculum", cls)
     fields = [f.name for f in dataclasses.fields(CurriculumContext)]
@@ -662,7 +664,7 @@ def check_curriculum(
     check.snapshot_keeps_state(cur, twin)
     check.round_trip(cur)
     check.empty_update(twin)
-    if not cls.uses_target:
+    if target_free(cls):
         check.ignores_target()
 
 

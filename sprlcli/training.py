@@ -213,17 +213,28 @@ class Session:
         each, exactly what a separate run on it would (``sprl reproduce``'s shared runs).
         """
         protocol = self.env.evaluation()
+        seed = (self.streams.evaluation, self.iteration)
 
         def evaluate(names: list[str]) -> dict[str, EvalResult]:
-            return evaluate_targets(
-                self.env,
-                lambda obs: self.agent.predict(obs, deterministic=protocol.deterministic),
-                names,
-                protocol,
-                (self.streams.evaluation, self.iteration),
-                self.cfg.train.eval_episodes,
-                env_name=self.cfg.env.name,
-            )
+            # A stochastic protocol samples actions from torch's global RNG, which training
+            # draws from too (SB3): each call runs on a fork of it, seeded from the evaluation
+            # stream, so evaluating never moves training and a call draws as the first call
+            # of a run on its first target would. numpy's global state is kept likewise.
+            numpy_state = np.random.get_state()  # noqa: NPY002 - SB3 uses it
+            try:
+                with torch.random.fork_rng():
+                    torch.manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
+                    return evaluate_targets(
+                        self.env,
+                        lambda obs: self.agent.predict(obs, deterministic=protocol.deterministic),
+                        names,
+                        protocol,
+                        seed,
+                        self.cfg.train.eval_episodes,
+                        env_name=self.cfg.env.name,
+                    )
+            finally:
+                np.random.set_state(numpy_state)  # noqa: NPY002 - SB3 uses it
 
         results = evaluate(target_names(_resolved(self.cfg.env.target, "env.target"), protocol))
         for name in self.cfg.train.eval_targets:

@@ -65,6 +65,11 @@ def test_train_writes_a_complete_run_dir(sprl, tmp_path):
     ev_json = json.loads(sprl("evaluate", str(run), "--episodes", "6", "--json").stdout)
     assert ev_json["targets"]["mu1"]["episodes"] == 6.0
     assert list(ev_json["targets"]) == ["mu1", "mu2"]  # the run's eval_targets too
+    # ... with the contexts `--target mu2` (and a run on mu2) draws
+    only = json.loads(
+        sprl("evaluate", str(run), "--episodes", "6", "--target", "mu2", "--json").stdout
+    )
+    assert ev_json["targets"]["mu2"] == only["targets"]["mu2"]
 
 
 def test_same_seed_same_metrics(sprl, tmp_path):

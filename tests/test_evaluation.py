@@ -91,3 +91,34 @@ def test_an_env_failing_to_build_its_evaluation_batch_is_named(monkeypatch):
         run_episodes(env, gate_seeking_policy, contexts(3), seed=1, env_name="point_mass")
     assert oom.value.exit_code == 1 and "ran out of memory" in oom.value.message
     assert "cannot allocate 3 simulators" in oom.value.message and "--n-envs" in oom.value.message
+
+
+def test_a_stochastic_evaluation_moves_no_training_and_eval_targets_draw_as_their_runs(
+    tmp_path, monkeypatch
+):
+    """With a stochastic protocol the policy samples from torch's global RNG, which training
+    draws from too. A run also evaluated on mu2 must still train exactly as a run evaluated
+    on mu2 alone, and report for mu2 what that run reports (the premise of shared runs)."""
+    import dataclasses
+
+    from sprl_envs.point_mass import PointMassPlugin
+
+    import sprl
+
+    plain = PointMassPlugin.evaluation
+    monkeypatch.setattr(
+        PointMassPlugin,
+        "evaluation",
+        lambda self: dataclasses.replace(plain(self), deterministic=False),
+    )
+    budget = dict(
+        curriculum="random", iterations=3, steps_per_iteration=512, n_envs=4, n_offset=0,
+        eval_every=1, eval_episodes=6,
+    )  # fmt: skip
+    both = sprl.train(target="mu1", eval_targets=["mu2"], out=tmp_path / "both", **budget)
+    alone = sprl.train(target="mu2", out=tmp_path / "alone", **budget)
+    assert len(both.rows) == len(alone.rows) == 3
+    for a, b in zip(both.rows, alone.rows, strict=True):
+        assert a["train_discounted_return"] == b["train_discounted_return"]
+        assert a["eval_mu2_discounted_return"] == b["eval_discounted_return"]
+        assert a["eval_mu2_success_rate"] == b["eval_success_rate"]

@@ -17,7 +17,7 @@ from sprl_curricula.simple import RandomCurriculum
 from sprl_envs.point_mass import PointMassPlugin
 
 from sprlcli import cli, registry
-from sprlcli.api import API_VERSION, Curriculum, PluginParams, Snapshot
+from sprlcli.api import API_VERSION, Curriculum, PluginParams, Snapshot, target_free
 from sprlcli.testing import (
     SPACE,
     PluginCheckError,
@@ -321,3 +321,19 @@ def test_the_docs_show_the_example_plugins_own_tests():
     header, _, code = snippet.partition("\n")
     assert "tests/test_fixed_context.py" in header
     assert code in (repo / "tests/plugin_pkg/tests/test_fixed_context.py").read_text()
+
+
+def test_only_a_class_that_says_so_itself_is_target_free():
+    """A subclass of Random may sample from the target: an inherited uses_target = False
+    must not get its runs shared (the kit does not check it either)."""
+
+    class TowardsTarget(RandomCurriculum):
+        def sample(self, n):
+            return self.ctx.space.project(self.ctx.target.sample(n, self.rng))
+
+    class StillFree(RandomCurriculum):
+        uses_target = False
+
+    assert target_free(RandomCurriculum) and target_free(StillFree)
+    assert not target_free(TowardsTarget)
+    check_curriculum(TowardsTarget)  # passes: it reads the target, and does not claim not to

@@ -518,3 +518,12 @@ def test_a_target_free_curriculum_trains_once_and_reports_as_separate_runs(tmp_p
         "mu2/default/seed0": "reuse",
         "mu2/random/seed0": "reuse",
     }
+
+    # A record that names a target the shared run was not evaluated on is refused, by name.
+    meta = json.loads((shared / "experiment.json").read_text())
+    entry = next(r for r in meta["runs"] if r["run_id"] == "mu2/random/seed0")
+    entry["eval_target"] = "nope"
+    (shared / "experiment.json").write_text(json.dumps(meta))
+    bad = sprl("report", str(shared), "--no-write")
+    assert bad.returncode == 3 and "Traceback" not in bad.stderr
+    assert "run mu2/random/seed0" in bad.stderr and "no eval_nope_* columns" in bad.stderr

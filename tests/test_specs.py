@@ -360,3 +360,6 @@ def test_a_shared_runs_row_reads_as_a_run_on_its_other_target():
     # a target named like a metric's first word cannot take the run's own columns
     odd = {"eval_success_rate": "0.5", "eval_success_success_rate": "1.0"}
     assert as_target(odd, "success") == {"eval_success_rate": "1.0"}
+    # nor target mu the columns of a target mu_wide
+    wide = {"eval_return": "1", "eval_mu_return": "2", "eval_mu_wide_return": "3"}
+    assert as_target(wide, "mu") == {"eval_return": "2", "eval_mu_wide_return": "3"}
