@@ -551,15 +551,14 @@ def _check_eval_targets(
                 f"train.eval_targets in {where}: env '{env_name}' has no target "
                 f"{excerpt(name)}.{did_you_mean(name, targets)} Allowed: {', '.join(targets)}."
             )
-        if name == target or name in extras or names.count(name) > 1:
-            why = (
-                "is the run's own target"
-                if name == target
-                else "is named twice"
-                if names.count(name) > 1
-                else f"is evaluated on every run of env '{env_name}' already (its protocol's "
-                "extra targets)"
-            )
+        why = ""
+        if name == target:
+            why = "is the run's own target"
+        elif names.count(name) > 1:
+            why = "is named twice"
+        elif name in extras:
+            why = f"is evaluated on every run of env '{env_name}' already (its extra targets)"
+        if why:
             raise ConfigError(
                 f"train.eval_targets in {where}: '{name}' {why}; name each further target once."
             )
