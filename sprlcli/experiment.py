@@ -35,6 +35,9 @@ from sprlcli.runs import RunDir, RunState
 from sprlcli.specs import EVAL_METRICS, RunSpec, Spec
 
 EXPERIMENT_FILE = "experiment.json"
+# experiment.json's layout. 2: a run entry may be a view of a shared run (``eval_target``).
+# A record without "format" is 1 (no views), which this sprl reads as it always did.
+RECORD_FORMAT = 2
 SPEC_COPY = "spec.yaml"
 RUNS_FOLDER = "runs"
 LOCK_FILE = ".lock"
@@ -463,6 +466,20 @@ class ExperimentDir:
             raise ConfigError(
                 f"{path} is not an experiment record (expected a mapping with 'runs')."
             )
+        fmt = meta.get("format", 1)
+        if not isinstance(fmt, int) or isinstance(fmt, bool) or fmt < 1:
+            raise ConfigError(
+                f"{path} names the record format {excerpt(fmt)}, which is not a positive "
+                "integer; `sprl reproduce` writes this file."
+            )
+        if fmt > RECORD_FORMAT:
+            from sprlcli import __version__
+
+            raise ConfigError(
+                f"{path} is written in record format {fmt} by a newer sprl; this sprl "
+                f"({__version__}) reads formats up to {RECORD_FORMAT}, and would misread its "
+                "runs. Upgrade sprl to report on or resume this experiment."
+            )
         return meta
 
     def write_record(self, plan: Plan) -> None:
@@ -496,6 +513,7 @@ class ExperimentDir:
         order = {t.name: i for i, t in enumerate(plan.spec.targets)}
         corder = {c: i for i, c in enumerate(plan.spec.curricula)}
         meta = {
+            "format": RECORD_FORMAT,
             "spec": plan.spec.name,
             "profile": plan.profile,
             "spec_file": str(Path(plan.spec_path).resolve()),

@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -734,14 +735,16 @@ def _truncated_npy(tmp: Path) -> Path:
     return path
 
 
-def _experiment(tmp: Path, metrics: bytes, run_path: str = "runs/mu1/default/seed0") -> Path:
+def _experiment(
+    tmp: Path, metrics: bytes, run_path: str = "runs/mu1/default/seed0", **record: Any
+) -> Path:
     import json
 
     exp = tmp / "exp"
     (exp / "runs" / "mu1" / "default" / "seed0").mkdir(parents=True)
     (exp / "spec.yaml").write_text(yaml.safe_dump(TINY_SPEC, sort_keys=False))
     entry = {"run_id": "mu1/default/seed0", "target": "mu1", "curriculum": "default", "seed": 0}
-    meta = {"spec": "tiny", "profile": "paper", "runs": [{**entry, "path": run_path}]}
+    meta = {"spec": "tiny", "profile": "paper", "runs": [{**entry, "path": run_path}], **record}
     (exp / "experiment.json").write_text(json.dumps(meta))
     (exp / "runs" / "mu1" / "default" / "seed0" / "metrics.csv").write_bytes(metrics)
     return exp
@@ -986,6 +989,18 @@ BAD_INPUTS = [
         lambda t, r: ["report", str(_experiment(t, b"\x00\xff\x00binary")), "--no-plots"],
         3,
         "metrics.csv",
+    ),
+    (
+        "experiment record of a newer sprl",
+        lambda t, r: ["report", str(_experiment(t, b"iteration\n1\n", format=99))],
+        3,
+        "record format 99 by a newer sprl",
+    ),
+    (
+        "experiment record format not a number",
+        lambda t, r: ["report", str(_experiment(t, b"iteration\n1\n", format="2"))],
+        3,
+        "not a positive integer",
     ),
     (
         "run path outside the experiment",

@@ -481,7 +481,9 @@ def test_a_target_free_curriculum_trains_once_and_reports_as_separate_runs(tmp_p
     )
     assert runs == ["mu1+mu2/random/seed0", "mu1/default/seed0", "mu2/default/seed0"]
     assert len(list(apart.glob("runs/**/COMPLETE"))) == 4
-    record = {r["run_id"]: r for r in json.loads((shared / "experiment.json").read_text())["runs"]}
+    meta = json.loads((shared / "experiment.json").read_text())
+    assert meta["format"] == 2  # views of shared runs: an older sprl must not misread them
+    record = {r["run_id"]: r for r in meta["runs"]}
     assert record["mu2/random/seed0"]["path"] == "runs/mu1+mu2/random/seed0"
     assert record["mu2/random/seed0"]["eval_target"] == "mu2"
     assert "eval_target" not in record["mu1/random/seed0"]
