@@ -112,6 +112,8 @@ curricula:
     lr: 0.001
     buffer_distance: 0.01
     value: success
+    replay: once        # the reference code's: a replayed goal is played once, unlabelled
+    gan: reference      # the reference code's GAN (docs/baselines.md, GoalGAN)
   acl:
     {eta: 0.01, eps: 0.2, grid: null, beta: 0.0, alpha: null, value: discounted_return}
   plr:

@@ -168,12 +168,18 @@ def test_goid_labels():
     )
 
 
-def test_goal_gan_generates_goals_of_intermediate_difficulty():
-    cur = GoalGAN(small_gan_params(), make_ctx(1))
+@pytest.mark.parametrize(
+    ("gan", "replay"), [("reference", "once"), ("plain", "labelled"), ("reference", "labelled")]
+)
+def test_goal_gan_generates_goals_of_intermediate_difficulty(gan, replay):
+    cur = GoalGAN(small_gan_params(gan=gan, replay=replay), make_ctx(1))
     before = goid_region(cur.snapshot().particles).mean()
     infos = drive_goal_gan(cur, 15, np.random.default_rng(1))
     trainings = [t for info in infos for t in info["trainings"]]
-    assert len(trainings) == 3 and all(t["trained"] for t in trainings)
+    # 600 episodes of 4 rollouts per goal: 3 trainings of 50 goals, fewer when replays
+    # take episodes without being labelled
+    assert len(trainings) == (2 if replay == "once" else 3)
+    assert all(t["trained"] for t in trainings)
     assert infos[-1]["success_buffer"] > 0  # easy goals were mastered and kept for replay
     after = goid_region(cur.snapshot().particles).mean()
     # the region is 27% of the box; replay of easy goals (p_success) and noise dilute it
@@ -181,7 +187,7 @@ def test_goal_gan_generates_goals_of_intermediate_difficulty():
     assert SPACE.contains(cur.sample(100)).all()
 
 
-def _reference_lsgan_steps(g, d, g_opt, d_opt, goals, labels, steps, batch, noise_dim, rng):
+def _unfrozen_lsgan_steps(g, d, g_opt, d_opt, goals, labels, steps, batch, noise_dim, rng):
     """The LSGAN loop as written before the generator step froze D (the specification)."""
     from sprl_curricula.goal_gan import lsgan_discriminator_loss, lsgan_generator_loss
 
@@ -205,7 +211,7 @@ def _reference_lsgan_steps(g, d, g_opt, d_opt, goals, labels, steps, batch, nois
         g_opt.step()
 
 
-def test_lsgan_steps_match_the_reference_bit_for_bit():
+def test_plain_lsgan_steps_match_the_unfrozen_loop_bit_for_bit():
     from sprl_curricula.goal_gan import GoalGenerator, mlp, train_lsgan
 
     def build():
@@ -220,12 +226,90 @@ def test_lsgan_steps_match_the_reference_bit_for_bit():
     labels = (data.random(50) < 0.4).astype(float)
     ours, ref = build(), build()
     train_lsgan(*ours, goals, labels, 20, 8, 2, np.random.default_rng(1))
-    _reference_lsgan_steps(*ref, goals, labels, 20, 8, 2, np.random.default_rng(1))
+    _unfrozen_lsgan_steps(*ref, goals, labels, 20, 8, 2, np.random.default_rng(1))
     for a, b in zip(ours[0].state_dict().values(), ref[0].state_dict().values(), strict=True):
         assert torch.equal(a, b)
     for a, b in zip(ours[1].state_dict().values(), ref[1].state_dict().values(), strict=True):
         assert torch.equal(a, b)
     assert all(p.requires_grad for p in ours[1].parameters())  # D trainable again
+
+
+def test_reference_batches_run_through_the_goals_in_order_and_wrap_around():
+    from sprl_curricula.goal_gan import reference_batch
+
+    np.testing.assert_array_equal(reference_batch(5, 8, 3), np.arange(5))  # all, when few
+    batches = [reference_batch(10, 4, k).tolist() for k in range(4)]
+    assert batches == [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 0, 1], [2, 3, 4, 5]]
+
+
+def test_reference_lsgan_step_trains_d_on_labelled_and_generated_goals_together():
+    """One joint discriminator batch with targets b / a / a, and the generator pushed
+    towards c: after training on good goals in one corner, D rates them above the rest and
+    G's goals move there."""
+    from sprl_curricula.goal_gan import (
+        GoalGenerator,
+        LeakyReLU01,
+        NormalisedInput,
+        mlp,
+        train_lsgan_reference,
+        xavier_init,
+    )
+
+    torch.manual_seed(0)
+    g = GoalGenerator(2, [32, 32], SPACE.low, SPACE.high, SPACE.high - SPACE.low)
+    d = NormalisedInput(mlp([2, 32, 32, 1], LeakyReLU01), SPACE.low, SPACE.high)
+    xavier_init(g)
+    xavier_init(d)
+    opts = [torch.optim.RMSprop(m.parameters(), lr=1e-3) for m in (g, d)]
+    data = np.random.default_rng(0)
+    goals = SPACE.uniform(200, data)
+    labels = in_region(goals).astype(float)
+    d_loss, g_loss = train_lsgan_reference(
+        g, d, *opts, goals, labels, 400, 64, 2, np.random.default_rng(1)
+    )
+    assert np.isfinite([d_loss, g_loss]).all()
+    with torch.no_grad():
+        rating = d(torch.as_tensor(goals, dtype=torch.float32)).squeeze(-1).numpy()
+        fake = g(torch.randn(500, 2)).numpy()
+    # D rates the good goals above the bad ones (not at b: G's goals, rated a, sit there too)
+    assert rating[labels == 1].min() > rating[labels == 0].mean()
+    assert in_region(fake).mean() > 0.3  # 4 / 60 of the box when uniform
+    assert all(p.requires_grad for p in d.parameters())
+
+
+def test_a_replayed_goal_is_played_once_and_never_labelled():
+    cur = GoalGAN(small_gan_params(pretrain_steps=0, p_success=1.0, replay="once"), make_ctx(3))
+    cur.success_buffer = np.array([[-2.0, 2.0], [2.0, 6.0]])
+    c = cur.sample(6)
+    assert len({tuple(x) for x in c.round(9)}) == 6  # six episodes, six noisy replays
+    assert np.all(np.min(np.abs(c[:, None, :] - cur.success_buffer[None]).sum(-1), 1) < 3)
+    step(cur, c, np.ones(6))
+    assert (cur.goals, cur.pending, cur.replayed) == ([], {}, {})
+    # labelled: the same buffer's goals are rolled out rollouts_per_goal times and labelled
+    cur = GoalGAN(
+        small_gan_params(pretrain_steps=0, p_success=1.0, replay="labelled", rollouts_per_goal=2),
+        make_ctx(3),
+    )
+    cur.success_buffer = np.array([[-2.0, 2.0], [2.0, 6.0]])
+    c = cur.sample(6)
+    np.testing.assert_array_equal(c[0], c[1])
+    step(cur, c, np.ones(6))
+    assert len(cur.goals) == 3 and cur.labels == [0.0, 0.0, 0.0]  # mastered: not GOID
+
+
+def test_goal_gan_checkpoint_from_before_its_options_resumes_only_as_it_was_trained():
+    from sprlcli.errors import ConfigError
+
+    old = dict(replay="labelled", gan="plain")
+    cur = GoalGAN(small_gan_params(**old), make_ctx(0))
+    drive_goal_gan(cur, 3, np.random.default_rng(0))
+    state = cur.state_dict()
+    del state["replayed"]  # sprl 0.1 kept no replayed goals
+    again = GoalGAN(small_gan_params(**old), make_ctx(1))
+    again.load_state_dict(state)
+    np.testing.assert_array_equal(again.sample(8), cur.sample(8))
+    with pytest.raises(ConfigError, match="replay: labelled"):
+        GoalGAN(small_gan_params(), make_ctx(1)).load_state_dict(state)
 
 
 def test_goal_gan_repeats_each_goal_for_its_label():

@@ -9,11 +9,19 @@ Goals are G(z) + N(0, (delta_noise * range)^2); with probability p_success a goa
 replayed (with the same noise) from the buffer of goals already mastered (success rate above
 R_max). Before any data the GAN is pretrained to
 generate the initial context distribution.
+
+Two details follow the paper's reference code by default (docs/baselines.md says how they
+differ from Florensa et al.'s text): a replayed goal is played once and not labelled
+(``replay: once``), and the GAN is the reference code's port of Florensa et al.'s
+(``gan: reference``: Xavier initialisation, a LeakyReLU discriminator on goals normalised by
+the box, one discriminator step on the labelled goals in order together with generated ones,
+the generator stepped on the same noise). ``replay: labelled`` and ``gan: plain`` are sprl
+0.1's GoalGAN.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -23,6 +31,7 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
+from sprlcli.errors import ConfigError
 from sprlcli.threads import single_threaded
 
 from ._baselines import seeded_torch
@@ -31,30 +40,75 @@ from ._baselines import seeded_torch
 LSGAN_A, LSGAN_B, LSGAN_C = -1.0, 1.0, 1.0
 
 
-def mlp(sizes: Sequence[int]) -> nn.Sequential:
+def mlp(sizes: Sequence[int], activation: type[nn.Module] | None = None) -> nn.Sequential:
+    """Linear layers of ``sizes`` with ``activation()`` (default ReLU) between them."""
     layers: list[nn.Module] = []
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         layers.append(nn.Linear(a, b))
         if i < len(sizes) - 2:
-            layers.append(nn.ReLU())
+            layers.append(activation() if activation is not None else nn.ReLU())
     return nn.Sequential(*layers)
 
 
+class LeakyReLU01(nn.LeakyReLU):
+    """The reference discriminator's activation, LeakyReLU with slope 0.1."""
+
+    def __init__(self) -> None:
+        super().__init__(negative_slope=0.1)
+
+
+def xavier_init(module: nn.Module) -> None:
+    """The reference code's initialisation: Xavier-uniform weights, zero biases."""
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear):
+            nn.init.xavier_uniform_(layer.weight)
+            nn.init.zeros_(layer.bias)
+
+
 class GoalGenerator(nn.Module):
-    """G(z) = center + half_range * tanh(MLP(z)): always inside the context box."""
+    """G(z) = center + scale * tanh(MLP(z)).
+
+    ``scale`` = half the box's range (default) keeps every goal inside the box; the reference
+    code's generator uses the whole range (its GAN works on goals normalised to [-1/2, 1/2]
+    per side, so a trained G stays inside the box too, and noisy goals are clipped to it)."""
 
     # Registered buffers: declared so the checker sees Tensors, not Module.__getattr__'s union.
     center: torch.Tensor
     half_range: torch.Tensor
 
-    def __init__(self, noise_dim: int, layers: Sequence[int], low: np.ndarray, high: np.ndarray):
+    def __init__(
+        self,
+        noise_dim: int,
+        layers: Sequence[int],
+        low: np.ndarray,
+        high: np.ndarray,
+        scale: np.ndarray | None = None,
+    ):
         super().__init__()
         self.net = mlp([noise_dim, *layers, len(low)])
         self.register_buffer("center", torch.as_tensor((low + high) / 2.0, dtype=torch.float32))
-        self.register_buffer("half_range", torch.as_tensor((high - low) / 2.0, dtype=torch.float32))
+        # the name of the buffer stays 'half_range' so that checkpoints keep their keys
+        scale = (high - low) / 2.0 if scale is None else scale
+        self.register_buffer("half_range", torch.as_tensor(scale, dtype=torch.float32))
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         return self.center + self.half_range * torch.tanh(self.net(z))
+
+
+class NormalisedInput(nn.Module):
+    """D((x - center) / range): the reference discriminator sees goals normalised by the box."""
+
+    center: torch.Tensor
+    range: torch.Tensor
+
+    def __init__(self, net: nn.Module, low: np.ndarray, high: np.ndarray) -> None:
+        super().__init__()
+        self.net = net
+        self.register_buffer("center", torch.as_tensor((low + high) / 2.0, dtype=torch.float32))
+        self.register_buffer("range", torch.as_tensor(high - low, dtype=torch.float32))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net((x - self.center) / self.range)
 
 
 def goid_labels(success_rates: np.ndarray, r_min: float, r_max: float) -> np.ndarray:
@@ -68,6 +122,20 @@ def lsgan_discriminator_loss(
     """E[y (D(x) - b)^2 + (1 - y)(D(x) - a)^2] + E_z[(D(G(z)) - a)^2]."""
     real = labels * (d_real - LSGAN_B) ** 2 + (1.0 - labels) * (d_real - LSGAN_A) ** 2
     return real.mean() + ((d_fake - LSGAN_A) ** 2).mean()
+
+
+def lsgan_joint_discriminator_loss(d: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """E[(D(x) - t)^2] over one batch of labelled and generated goals together, t = b for
+    good goals and a for bad and generated ones (the reference code's form of eq. 5)."""
+    return ((d - targets) ** 2).mean()
+
+
+def reference_batch(n: int, batch_size: int, step: int) -> np.ndarray:
+    """Rows of the reference code's ``step``-th minibatch of n labelled goals: batch_size
+    consecutive ones from where the last ended, wrapping around; all n when n <= batch_size."""
+    if n <= batch_size:
+        return np.arange(n)
+    return (step * batch_size + np.arange(batch_size)) % n
 
 
 def lsgan_generator_loss(d_fake: torch.Tensor) -> torch.Tensor:
@@ -124,6 +192,48 @@ def train_lsgan(
     return float(d_loss.detach()), float(g_loss.detach())
 
 
+@single_threaded(blas=False)
+def train_lsgan_reference(
+    generator: nn.Module,
+    discriminator: nn.Module,
+    g_opt: torch.optim.Optimizer,
+    d_opt: torch.optim.Optimizer,
+    goals: np.ndarray,
+    labels: np.ndarray,
+    steps: int,
+    batch_size: int,
+    noise_dim: int,
+    rng: np.random.Generator,
+) -> tuple[float, float]:
+    """``steps`` LSGAN steps as the reference code takes them: one discriminator step on the
+    next minibatch of labelled goals (:func:`reference_batch`) together with batch_size goals
+    G(z), then one generator step on the same z."""
+    x_all = torch.as_tensor(goals, dtype=torch.float32)
+    t_all = LSGAN_A + (LSGAN_B - LSGAN_A) * torch.as_tensor(labels, dtype=torch.float32)
+    t_fake = torch.full((batch_size,), LSGAN_A)
+    d_loss = g_loss = torch.tensor(0.0)
+    d_params = list(discriminator.parameters())
+    for step in range(steps):
+        idx = torch.as_tensor(reference_batch(len(x_all), batch_size, step))
+        z = torch.as_tensor(rng.standard_normal((batch_size, noise_dim)), dtype=torch.float32)
+        with torch.no_grad():
+            fake = generator(z)
+        d = discriminator(torch.cat([x_all[idx], fake])).squeeze(-1)
+        d_loss = lsgan_joint_discriminator_loss(d, torch.cat([t_all[idx], t_fake]))
+        d_opt.zero_grad()
+        d_loss.backward()
+        d_opt.step()
+        _requires_grad(d_params, False)  # as in train_lsgan: D's gradients would be discarded
+        try:
+            g_loss = lsgan_generator_loss(discriminator(generator(z)).squeeze(-1))
+            g_opt.zero_grad()
+            g_loss.backward()
+            g_opt.step()
+        finally:
+            _requires_grad(d_params, True)
+    return float(d_loss.detach()), float(g_loss.detach())
+
+
 class GoalGANParams(PluginParams):
     """GoalGAN's parameters (defaults: Florensa et al.'s, as the paper uses them)."""
 
@@ -153,6 +263,17 @@ class GoalGANParams(PluginParams):
     value: Literal["success"] = Field(
         "success", description="episode value labelled: GoalGAN labels success rates"
     )
+    replay: Literal["once", "labelled"] = Field(
+        "once",
+        description="a replayed goal: played once, unlabelled (once: the reference code) or "
+        "rollouts_per_goal times and labelled like a generated goal (labelled)",
+    )
+    gan: Literal["reference", "plain"] = Field(
+        "reference",
+        description="reference: the reference code's GAN (Xavier init, LeakyReLU(0.1) D on "
+        "normalised goals, one D step on labelled and generated goals together, G on the same "
+        "z); plain: torch's init, ReLU D on raw goals, separate D passes, fresh z",
+    )
 
 
 class GoalGAN(Curriculum[GoalGANParams]):
@@ -162,8 +283,8 @@ class GoalGAN(Curriculum[GoalGANParams]):
     uses_target = False  # never reads ctx.target
     state_fields = (
         *("generator", "discriminator", "g_opt", "d_opt", "n_trainings", "_log"),  # the GAN
-        # the goals: mastered, queued, awaiting their rollouts, labelled
-        *("success_buffer", "queue", "pending", "goals", "labels"),
+        # the goals: mastered, queued, awaiting their rollouts, replayed once, labelled
+        *("success_buffer", "queue", "pending", "replayed", "goals", "labels"),
     )
 
     def __init__(self, params: GoalGANParams, ctx: CurriculumContext) -> None:
@@ -171,11 +292,23 @@ class GoalGAN(Curriculum[GoalGANParams]):
         space = ctx.space
         self.range = space.high - space.low
         self.noise_dim = params.noise_dim or space.dim
+        d_sizes = [space.dim, *params.discriminator_layers, 1]
         with seeded_torch(self.rng):
-            self.generator = GoalGenerator(
-                self.noise_dim, params.generator_layers, space.low, space.high
-            )
-            self.discriminator = mlp([space.dim, *params.discriminator_layers, 1])
+            if params.gan == "reference":
+                self.generator = GoalGenerator(
+                    self.noise_dim, params.generator_layers, space.low, space.high, self.range
+                )
+                self.discriminator: nn.Module = NormalisedInput(
+                    mlp(d_sizes, LeakyReLU01), space.low, space.high
+                )
+                xavier_init(self.generator)
+                xavier_init(self.discriminator)
+            else:
+                self.generator = GoalGenerator(
+                    self.noise_dim, params.generator_layers, space.low, space.high
+                )
+                self.discriminator = mlp(d_sizes)
+        self._train_gan = train_lsgan_reference if params.gan == "reference" else train_lsgan
         self.g_opt = torch.optim.RMSprop(self.generator.parameters(), lr=params.lr, foreach=True)
         self.d_opt = torch.optim.RMSprop(
             self.discriminator.parameters(), lr=params.lr, foreach=True
@@ -183,13 +316,14 @@ class GoalGAN(Curriculum[GoalGANParams]):
         self.success_buffer = np.zeros((0, space.dim))
         self.queue: list[np.ndarray] = []  # goals still to hand out (each rollouts_per_goal times)
         self.pending: dict[tuple, list[float]] = {}  # goal -> successes so far
+        self.replayed: dict[tuple, int] = {}  # replay: once: goal -> episodes handed out
         self.goals: list[np.ndarray] = []  # labelled goals since the last GAN training
         self.labels: list[float] = []
         self.n_trainings = 0
         self._log: list[dict[str, Any]] = []
         if params.pretrain_steps > 0:
             init = ctx.initial("particles").sample(params.pretrain_samples, self.rng)
-            train_lsgan(
+            self._train_gan(
                 self.generator,
                 self.discriminator,
                 self.g_opt,
@@ -206,9 +340,7 @@ class GoalGAN(Curriculum[GoalGANParams]):
     def _new_goals(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """n goals: success-buffer replays (probability p_success) or G(z), plus noise."""
         p = self.params
-        z = torch.as_tensor(rng.standard_normal((n, self.noise_dim)), dtype=torch.float32)
-        with torch.no_grad(), single_threaded(blas=False):
-            goals = self.generator(z).numpy().astype(float)
+        goals = self._generate(n, rng)
         if len(self.success_buffer):
             replay = rng.random(n) < p.p_success
             if replay.any():
@@ -218,7 +350,21 @@ class GoalGAN(Curriculum[GoalGANParams]):
         goals = goals + rng.standard_normal(goals.shape) * (p.delta_noise * self.range)
         return self.ctx.space.project(goals)
 
+    def _generate(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n goals G(z), z ~ N(0, I)."""
+        z = torch.as_tensor(rng.standard_normal((n, self.noise_dim)), dtype=torch.float32)
+        with torch.no_grad(), single_threaded(blas=False):
+            return self.generator(z).numpy().astype(float)
+
+    def _generated_goals(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n goals G(z) plus noise, clipped to the box (no replays)."""
+        goals = self._generate(n, rng)
+        goals = goals + rng.standard_normal(goals.shape) * (self.params.delta_noise * self.range)
+        return self.ctx.space.project(goals)
+
     def sample(self, n: int) -> np.ndarray:
+        if self.params.replay == "once":
+            return self._sample_replaying_once(n)
         out: list[np.ndarray] = []
         while len(out) < n:
             if not self.queue:
@@ -226,6 +372,28 @@ class GoalGAN(Curriculum[GoalGANParams]):
                 for g in fresh:
                     self.queue.extend([g.copy() for _ in range(self.params.rollouts_per_goal)])
             out.append(self.queue.pop(0))
+        return np.stack(out)
+
+    def _sample_replaying_once(self, n: int) -> np.ndarray:
+        """The reference code's sampling: when no generated goal waits for a rollout, replay a
+        mastered goal (probability p_success) for one episode, or generate one and queue it
+        for rollouts_per_goal episodes."""
+        p = self.params
+        out: list[np.ndarray] = []
+        while len(out) < n:
+            if self.queue:
+                out.append(self.queue.pop(0))
+            elif len(self.success_buffer) and self.rng.random() < p.p_success:
+                goal = self.success_buffer[self.rng.integers(len(self.success_buffer))]
+                goal = goal + self.rng.standard_normal(goal.shape) * (p.delta_noise * self.range)
+                goal = self.ctx.space.project(goal[None])[0]
+                key = self._key(goal)
+                self.replayed[key] = self.replayed.get(key, 0) + 1
+                out.append(goal)
+            else:
+                goal = self._generated_goals(1, self.rng)[0]
+                out.append(goal)
+                self.queue.extend([goal.copy() for _ in range(p.rollouts_per_goal - 1)])
         return np.stack(out)
 
     # ------------------------------------------------------------------ learning
@@ -237,6 +405,11 @@ class GoalGAN(Curriculum[GoalGANParams]):
         p = self.params
         for c, s in zip(batch.contexts, batch.successes, strict=True):
             key = self._key(c)
+            if key in self.replayed:  # replay: once: played, never labelled
+                self.replayed[key] -= 1
+                if self.replayed[key] == 0:
+                    del self.replayed[key]
+                continue
             runs = self.pending.setdefault(key, [])
             runs.append(float(s))
             if len(runs) < p.rollouts_per_goal:
@@ -265,7 +438,7 @@ class GoalGAN(Curriculum[GoalGANParams]):
         entry: dict[str, Any] = {"goals": len(labels), "good": int(labels.sum()), "trained": False}
         # Without a single good goal the discriminator would only learn "everything is bad".
         if labels.any():
-            d_loss, g_loss = train_lsgan(
+            d_loss, g_loss = self._train_gan(
                 self.generator,
                 self.discriminator,
                 self.g_opt,
@@ -303,3 +476,16 @@ class GoalGAN(Curriculum[GoalGANParams]):
         """The loop reset every slot: goals waiting for a rollout that was cut off are dropped
         rather than kept waiting forever."""
         self.pending.clear()
+        self.replayed.clear()
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        # A checkpoint without 'replayed' is sprl 0.1's GoalGAN, which had neither option.
+        if "replayed" not in state:
+            if (self.params.replay, self.params.gan) != ("labelled", "plain"):
+                raise ConfigError(
+                    "this GoalGAN checkpoint was trained before its `replay` and `gan` "
+                    "parameters existed, as `replay: labelled` and `gan: plain`; to resume it, "
+                    "set both under curriculum.params in the run's config.yaml."
+                )
+            state = {**state, "replayed": {}}
+        super().load_state_dict(state)
