@@ -68,7 +68,7 @@ def make_ctx(seed: int) -> CurriculumContext:
         space=SPACE, target=Uniform(SPACE.low, SPACE.high),
         initial=lambda family: Uniform(SPACE.low, SPACE.high),
         rng=np.random.default_rng(seed), gamma=0.95, value_fn=value_fn, policy_fn=policy_fn,
-        initial_obs_fn=initial_obs_fn, steps_per_iteration=STEPS, extras={"horizon": HORIZON},
+        initial_obs_fn=initial_obs_fn, steps_per_iteration=STEPS, horizon=HORIZON,
     )  # fmt: skip
 
 
@@ -165,6 +165,8 @@ def main() -> None:
     gg = GoalGAN(GoalGAN.Params(), make_ctx(0))
     pretrain_s = time.perf_counter() - t0
     rows.append(bench("goal_gan", gg, n, False))
+    plain = GoalGAN.Params(replay="labelled", gan="plain")  # sprl 0.1's GoalGAN
+    rows.append(bench("goal_gan (labelled, plain)", GoalGAN(plain, make_ctx(0)), n, False))
     for r in rows:
         print(
             "  ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items())
@@ -172,12 +174,13 @@ def main() -> None:
     print(f"goal_gan pretraining (500 steps, at construction): {pretrain_s:.2f} s")
 
     # GoalGAN trains once per n_rollout = 200 labelled goals (400 episodes, ~10 iterations).
-    gg2 = GoalGAN(GoalGAN.Params(pretrain_steps=0), make_ctx(1))
-    goals = SPACE.uniform(200, np.random.default_rng(0))
-    gg2.goals, gg2.labels = list(goals), list((goals[:, 0] > 0).astype(float))
-    t0 = time.perf_counter()
-    gg2._train()
-    print(f"goal_gan one GAN training (250 steps): {time.perf_counter() - t0:.2f} s")
+    for gan in ("reference", "plain"):
+        gg2 = GoalGAN(GoalGAN.Params(pretrain_steps=0, gan=gan), make_ctx(1))
+        goals = SPACE.uniform(200, np.random.default_rng(0))
+        gg2.goals, gg2.labels = list(goals), list((goals[:, 0] > 0).astype(float))
+        t0 = time.perf_counter()
+        gg2._train()
+        print(f"goal_gan ({gan}) one GAN training (250 steps): {time.perf_counter() - t0:.2f} s")
 
     # VDS: a second update (steady state) on one iteration's 4096 transitions, in pieces.
     vds = VDS(VDS.Params(), make_ctx(2))
