@@ -277,6 +277,105 @@ def test_reference_lsgan_step_trains_d_on_labelled_and_generated_goals_together(
     assert all(p.requires_grad for p in d.parameters())
 
 
+def _reference_code_lsgan_steps(g_net, d_net, g_opt, d_opt, x, y, steps, batch, rng):
+    """The reference code's FCGAN.train, written out on normalised goals x: minibatches taken
+    in order and wrapping around (all of x when there are no more than ``batch``), one
+    discriminator step on them stacked with G's batch (targets 2y - 1, and -1 for generated),
+    then one generator step on the same noise."""
+    start = 0
+    for _ in range(steps):
+        if len(x) <= batch:
+            real_x, real_y = x, y
+        else:
+            idx = [(start + i) % len(x) for i in range(batch)]
+            real_x, real_y = x[idx], y[idx]
+            start = (start + batch) % len(x)
+        z = torch.as_tensor(rng.standard_normal((batch, 2)), dtype=torch.float32)
+        with torch.no_grad():
+            fake = torch.tanh(g_net(z))
+        target = torch.cat([2 * real_y - 1, -torch.ones(batch)])
+        loss = ((target - d_net(torch.cat([real_x, fake])).squeeze(-1)) ** 2).mean()
+        d_opt.zero_grad()
+        loss.backward()
+        d_opt.step()
+        loss = ((d_net(torch.tanh(g_net(z))).squeeze(-1) - 1) ** 2).mean()
+        g_opt.zero_grad()
+        loss.backward()
+        g_opt.step()
+
+
+@pytest.mark.parametrize("n_goals", [50, 150])  # fewer than a batch, and wrapping around
+def test_reference_gan_steps_are_the_reference_codes(n_goals):
+    """train_lsgan_reference on sprl's modules (goals in the box, D normalising them) takes the
+    steps the reference code takes on normalised goals, up to float rounding."""
+    import copy
+
+    from sprl_curricula.goal_gan import (
+        GoalGenerator,
+        LeakyReLU01,
+        NormalisedInput,
+        mlp,
+        train_lsgan_reference,
+        xavier_init,
+    )
+
+    torch.manual_seed(0)
+    g_net, d_net = mlp([2, 16, 16, 2]), mlp([2, 16, 16, 1], LeakyReLU01)
+    xavier_init(g_net)
+    xavier_init(d_net)
+    ref_g, ref_d = copy.deepcopy(g_net), copy.deepcopy(d_net)
+    g = GoalGenerator(2, [16, 16], SPACE.low, SPACE.high, SPACE.high - SPACE.low)
+    g.net.load_state_dict(g_net.state_dict())
+    d = NormalisedInput(d_net, SPACE.low, SPACE.high)
+    data = np.random.default_rng(0)
+    goals = SPACE.uniform(n_goals, data)
+    labels = (data.random(n_goals) < 0.4).astype(float)
+    ours = [torch.optim.RMSprop(m.parameters(), lr=1e-3) for m in (g, d)]
+    theirs = [torch.optim.RMSprop(m.parameters(), lr=1e-3) for m in (ref_g, ref_d)]
+    train_lsgan_reference(g, d, *ours, goals, labels, 30, 64, 2, np.random.default_rng(1))
+    centre, width = (SPACE.low + SPACE.high) / 2, SPACE.high - SPACE.low
+    x = torch.as_tensor((goals - centre) / width, dtype=torch.float32)
+    y = torch.as_tensor(labels, dtype=torch.float32)
+    _reference_code_lsgan_steps(ref_g, ref_d, *theirs, x, y, 30, 64, np.random.default_rng(1))
+    for mine, ref in ((g.net, ref_g), (d.net, ref_d)):
+        for a, b in zip(mine.parameters(), ref.parameters(), strict=True):
+            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+    assert not torch.allclose(g.net[0].weight, g_net[0].weight)  # the steps did move G
+
+
+def test_the_reference_gan_is_built_as_the_reference_code_builds_it():
+    from sprl_curricula.goal_gan import NormalisedInput
+
+    cur = GoalGAN(small_gan_params(pretrain_steps=0), make_ctx(0))
+    assert isinstance(cur.discriminator, NormalisedInput)
+    acts = [m for m in cur.discriminator.modules() if isinstance(m, torch.nn.LeakyReLU)]
+    assert len(acts) == 2 and all(a.negative_slope == 0.1 for a in acts)
+    np.testing.assert_allclose(cur.generator.half_range.numpy(), SPACE.high - SPACE.low)
+    for net in (cur.generator, cur.discriminator):
+        for layer in net.modules():
+            if isinstance(layer, torch.nn.Linear):
+                assert torch.count_nonzero(layer.bias) == 0
+                bound = np.sqrt(6.0 / (layer.in_features + layer.out_features))  # Xavier
+                assert float(layer.weight.detach().abs().max()) <= bound
+    plain = GoalGAN(small_gan_params(pretrain_steps=0, gan="plain"), make_ctx(0))
+    assert not any(isinstance(m, torch.nn.LeakyReLU) for m in plain.discriminator.modules())
+
+
+def test_a_snapshot_replays_with_the_share_of_episodes_that_replay():
+    params = small_gan_params(
+        pretrain_steps=0, p_success=0.5, rollouts_per_goal=3, delta_noise=0.0, replay="once"
+    )
+    cur = GoalGAN(params, make_ctx(4))
+    assert cur.replay_share() == pytest.approx(0.5 / (0.5 + 3 * 0.5))  # 0.25
+    cur.success_buffer = np.array([[-3.5, 1.0]])
+    c = cur.sample(4000)
+    played = np.all(c == cur.success_buffer[0], axis=1).mean()
+    shown = np.all(cur.snapshot().particles == cur.success_buffer[0], axis=1).mean()
+    assert abs(played - 0.25) < 0.03 and abs(shown - 0.25) < 0.05
+    labelled = GoalGAN(params.model_copy(update={"replay": "labelled"}), make_ctx(4))
+    assert labelled.replay_share() == 0.5
+
+
 def test_a_replayed_goal_is_played_once_and_never_labelled():
     cur = GoalGAN(small_gan_params(pretrain_steps=0, p_success=1.0, replay="once"), make_ctx(3))
     cur.success_buffer = np.array([[-2.0, 2.0], [2.0, 6.0]])
@@ -310,6 +409,27 @@ def test_goal_gan_checkpoint_from_before_its_options_resumes_only_as_it_was_trai
     np.testing.assert_array_equal(again.sample(8), cur.sample(8))
     with pytest.raises(ConfigError, match="replay: labelled"):
         GoalGAN(small_gan_params(), make_ctx(1)).load_state_dict(state)
+
+
+def test_a_goal_gan_checkpoint_resumes_only_under_the_gan_it_was_trained_with():
+    from sprlcli.errors import ConfigError
+
+    cur = GoalGAN(small_gan_params(), make_ctx(0))
+    state = cur.state_dict()
+    other = GoalGAN(small_gan_params(gan="plain"), make_ctx(1))
+    before = [t.clone() for t in other.generator.state_dict().values()]
+    with pytest.raises(ConfigError, match="gan: reference"):
+        other.load_state_dict(state)
+    after = list(other.generator.state_dict().values())
+    assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))  # untouched
+
+
+def test_abandoned_episodes_drop_the_queued_copies_of_their_goals_under_replay_once():
+    cur = GoalGAN(small_gan_params(pretrain_steps=0, rollouts_per_goal=3), make_ctx(2))
+    cur.sample(2)  # one goal handed out twice, its third copy queued
+    assert len(cur.queue) == 1
+    cur.episodes_abandoned()
+    assert (cur.queue, cur.pending, cur.replayed) == ([], {}, {})
 
 
 def test_goal_gan_repeats_each_goal_for_its_label():

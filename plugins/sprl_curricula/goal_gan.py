@@ -70,7 +70,7 @@ class GoalGenerator(nn.Module):
 
     ``scale`` = half the box's range (default) keeps every goal inside the box; the reference
     code's generator uses the whole range (its GAN works on goals normalised to [-1/2, 1/2]
-    per side, so a trained G stays inside the box too, and noisy goals are clipped to it)."""
+    per side, so a trained G mostly stays inside the box; goals are clipped to it)."""
 
     # Registered buffers: declared so the checker sees Tensors, not Module.__getattr__'s union.
     center: torch.Tensor
@@ -337,12 +337,16 @@ class GoalGAN(Curriculum[GoalGANParams]):
             )
 
     # ------------------------------------------------------------------ sampling
-    def _new_goals(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """n goals: success-buffer replays (probability p_success) or G(z), plus noise."""
+    def _new_goals(
+        self, n: int, rng: np.random.Generator, p_replay: float | None = None
+    ) -> np.ndarray:
+        """n goals: success-buffer replays (probability ``p_replay``, default p_success) or
+        G(z), plus noise."""
         p = self.params
+        p_replay = p.p_success if p_replay is None else p_replay
         goals = self._generate(n, rng)
         if len(self.success_buffer):
-            replay = rng.random(n) < p.p_success
+            replay = rng.random(n) < p_replay
             if replay.any():
                 goals[replay] = self.success_buffer[
                     rng.integers(len(self.success_buffer), size=int(replay.sum()))
@@ -465,18 +469,33 @@ class GoalGAN(Curriculum[GoalGANParams]):
         }
 
     # ------------------------------------------------------------------ io
+    def replay_share(self) -> float:
+        """The share of episodes that play a replayed goal (once the success buffer holds
+        one): p_success under ``replay: labelled``; under ``replay: once`` a replay is one
+        episode and a generated goal rollouts_per_goal, so p / (p + k (1 - p))."""
+        p, k = self.params.p_success, self.params.rollouts_per_goal
+        if self.params.replay == "labelled" or p == 0.0:
+            return p
+        return p / (p + k * (1.0 - p))
+
     def snapshot(self) -> Snapshot:
-        # Fresh goals, not sample(): that would hand out (and so move) the queued ones.
+        # Fresh goals, not sample(): that would hand out (and so move) the queued ones. Each is
+        # a replay with the share episodes have, so the snapshot shows what is played.
         return Snapshot(
-            particles=self._new_goals(self.snapshot_samples, self.snapshot_rng()),
+            particles=self._new_goals(
+                self.snapshot_samples, self.snapshot_rng(), self.replay_share()
+            ),
             extra={"success_buffer": self.success_buffer.copy()},
         )
 
     def episodes_abandoned(self) -> None:
         """The loop reset every slot: goals waiting for a rollout that was cut off are dropped
-        rather than kept waiting forever."""
+        rather than kept waiting forever (under ``replay: once`` with their queued copies,
+        whose episodes could no longer complete a label)."""
         self.pending.clear()
         self.replayed.clear()
+        if self.params.replay == "once":
+            self.queue.clear()
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         # A checkpoint without 'replayed' is sprl 0.1's GoalGAN, which had neither option.
@@ -488,4 +507,12 @@ class GoalGAN(Curriculum[GoalGANParams]):
                     "set both under curriculum.params in the run's config.yaml."
                 )
             state = {**state, "replayed": {}}
+        trained_reference = any(str(k).startswith("net.") for k in state["discriminator"])
+        if trained_reference != (self.params.gan == "reference"):
+            raise ConfigError(
+                f"this GoalGAN checkpoint was trained with `gan: "
+                f"{'reference' if trained_reference else 'plain'}`, not `gan: "
+                f"{self.params.gan}`; set that under curriculum.params in the run's config.yaml "
+                "to resume it."
+            )
         super().load_state_dict(state)
