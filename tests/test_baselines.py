@@ -14,7 +14,16 @@ import pytest
 import torch
 from sprl_curricula.acl import ACL, cell_of, exp3s_policy, exp3s_update, normalise_min_max
 from sprl_curricula.alp_gmm import ALPGMM, absolute_learning_progress, component_probabilities
-from sprl_curricula.goal_gan import GoalGAN, goid_labels
+from sprl_curricula.goal_gan import (
+    GoalGAN,
+    GoalGenerator,
+    LeakyReLU01,
+    NormalisedInput,
+    goid_labels,
+    mlp,
+    train_lsgan_reference,
+    xavier_init,
+)
 from sprl_curricula.plr import PLR, gae, max_mc_score, positive_value_loss, rank_probabilities
 from sprl_curricula.vds import VDS, QEnsemble, disagreement_probabilities, train_q_ensemble
 
@@ -246,14 +255,6 @@ def test_reference_lsgan_step_trains_d_on_labelled_and_generated_goals_together(
     """One joint discriminator batch with targets b / a / a, and the generator pushed
     towards c: after training on good goals in one corner, D rates them above the rest and
     G's goals move there."""
-    from sprl_curricula.goal_gan import (
-        GoalGenerator,
-        LeakyReLU01,
-        NormalisedInput,
-        mlp,
-        train_lsgan_reference,
-        xavier_init,
-    )
 
     torch.manual_seed(0)
     g = GoalGenerator(2, [32, 32], SPACE.low, SPACE.high, SPACE.high - SPACE.low)
@@ -309,15 +310,6 @@ def test_reference_gan_steps_are_the_reference_codes(n_goals):
     """train_lsgan_reference on sprl's modules (goals in the box, D normalising them) takes the
     steps the reference code takes on normalised goals, up to float rounding."""
     import copy
-
-    from sprl_curricula.goal_gan import (
-        GoalGenerator,
-        LeakyReLU01,
-        NormalisedInput,
-        mlp,
-        train_lsgan_reference,
-        xavier_init,
-    )
 
     torch.manual_seed(0)
     g_net, d_net = mlp([2, 16, 16, 2]), mlp([2, 16, 16, 1], LeakyReLU01)

@@ -148,6 +148,27 @@ def _requires_grad(params: Sequence[nn.Parameter], flag: bool) -> None:
         p.requires_grad_(flag)
 
 
+def _generator_step(
+    generator: nn.Module,
+    discriminator: nn.Module,
+    g_opt: torch.optim.Optimizer,
+    d_params: Sequence[nn.Parameter],
+    z: torch.Tensor,
+) -> torch.Tensor:
+    """One generator step, pushing D(G(z)) to c; returns its loss."""
+    # D's weight gradients of the generator step would be discarded by the next
+    # d_opt.zero_grad(): not computing them leaves every result bit for bit the same.
+    _requires_grad(d_params, False)
+    try:
+        g_loss = lsgan_generator_loss(discriminator(generator(z)).squeeze(-1))
+        g_opt.zero_grad()
+        g_loss.backward()
+        g_opt.step()
+    finally:
+        _requires_grad(d_params, True)
+    return g_loss
+
+
 @single_threaded(blas=False)
 def train_lsgan(
     generator: nn.Module,
@@ -179,16 +200,7 @@ def train_lsgan(
         d_loss.backward()
         d_opt.step()
         z = torch.as_tensor(rng.standard_normal((batch_size, noise_dim)), dtype=torch.float32)
-        # D's weight gradients of the generator step would be discarded by the next
-        # d_opt.zero_grad(): not computing them leaves every result bit for bit the same.
-        _requires_grad(d_params, False)
-        try:
-            g_loss = lsgan_generator_loss(discriminator(generator(z)).squeeze(-1))
-            g_opt.zero_grad()
-            g_loss.backward()
-            g_opt.step()
-        finally:
-            _requires_grad(d_params, True)
+        g_loss = _generator_step(generator, discriminator, g_opt, d_params, z)
     return float(d_loss.detach()), float(g_loss.detach())
 
 
@@ -223,14 +235,7 @@ def train_lsgan_reference(
         d_opt.zero_grad()
         d_loss.backward()
         d_opt.step()
-        _requires_grad(d_params, False)  # as in train_lsgan: D's gradients would be discarded
-        try:
-            g_loss = lsgan_generator_loss(discriminator(generator(z)).squeeze(-1))
-            g_opt.zero_grad()
-            g_loss.backward()
-            g_opt.step()
-        finally:
-            _requires_grad(d_params, True)
+        g_loss = _generator_step(generator, discriminator, g_opt, d_params, z)
     return float(d_loss.detach()), float(g_loss.detach())
 
 
