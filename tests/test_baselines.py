@@ -335,6 +335,56 @@ def test_reference_gan_steps_are_the_reference_codes(n_goals):
     assert not torch.allclose(g.net[0].weight, g_net[0].weight)  # the steps did move G
 
 
+def _rmsprop_run(opt_cls, steps, start=None):
+    """A small net trained ``steps`` steps by opt_cls(lr=1e-2) on a fixed regression, its last
+    layer's bias frozen (no gradient: skipped by the step); optionally from (net, opt) state."""
+    torch.manual_seed(0)
+    net = mlp([3, 8, 1])
+    net[2].bias.requires_grad_(False)
+    if opt_cls is torch.optim.RMSprop:
+        opt = opt_cls(net.parameters(), lr=1e-2, foreach=True)
+    else:
+        opt = opt_cls(net.parameters(), lr=1e-2)
+    if start is not None:
+        net.load_state_dict(start[0])
+        opt.load_state_dict(start[1])
+    data = np.random.default_rng(1)
+    x = torch.as_tensor(data.standard_normal((32, 3)), dtype=torch.float32)
+    y = x.sum(dim=1, keepdim=True) ** 2
+    for _ in range(steps):
+        opt.zero_grad()
+        ((net(x) - y) ** 2).mean().backward()
+        opt.step()
+    return net, opt
+
+
+def test_lean_rmsprop_steps_as_torch_rmsprop_bit_for_bit():
+    import copy
+
+    from sprl_curricula._baselines import LeanRMSprop
+
+    torch_net, torch_opt = _rmsprop_run(torch.optim.RMSprop, 7)
+    lean_net, lean_opt = _rmsprop_run(LeanRMSprop, 7)
+    for a, b in zip(torch_net.parameters(), lean_net.parameters(), strict=True):
+        assert torch.equal(a, b)
+    ours, theirs = lean_opt.state_dict(), torch_opt.state_dict()
+    assert ours["param_groups"] == theirs["param_groups"]
+    assert ours["state"].keys() == theirs["state"].keys()  # the frozen bias has no state
+    for k, st in theirs["state"].items():
+        for name in ("step", "square_avg"):
+            assert torch.equal(ours["state"][k][name], st[name])
+            assert ours["state"][k][name].dtype == st[name].dtype
+    # state_dicts are interchangeable: torch's resumes as lean and goes on the same
+    start = (copy.deepcopy(torch_net.state_dict()), copy.deepcopy(torch_opt.state_dict()))
+    resumed, _ = _rmsprop_run(LeanRMSprop, 3, start)
+    straight, _ = _rmsprop_run(torch.optim.RMSprop, 10)
+    for a, b in zip(resumed.parameters(), straight.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert not torch.equal(resumed[0].weight, torch_net[0].weight)  # it did step on
+    lean_opt.zero_grad()
+    assert all(p.grad is None for p in lean_net.parameters())
+
+
 def test_the_reference_gan_is_built_as_the_reference_code_builds_it():
     from sprl_curricula.goal_gan import NormalisedInput
 

@@ -34,7 +34,7 @@ from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParam
 from sprlcli.errors import ConfigError
 from sprlcli.threads import single_threaded
 
-from ._baselines import seeded_torch
+from ._baselines import LeanRMSprop, seeded_torch
 
 # LSGAN targets of Florensa et al. (eq. 5): bad / generated -> a, good -> b, generator -> c.
 LSGAN_A, LSGAN_B, LSGAN_C = -1.0, 1.0, 1.0
@@ -149,18 +149,18 @@ def _requires_grad(params: Sequence[nn.Parameter], flag: bool) -> None:
 
 
 def _generator_step(
-    generator: nn.Module,
     discriminator: nn.Module,
     g_opt: torch.optim.Optimizer,
     d_params: Sequence[nn.Parameter],
-    z: torch.Tensor,
+    fake: torch.Tensor,
 ) -> torch.Tensor:
-    """One generator step, pushing D(G(z)) to c; returns its loss."""
+    """One generator step on ``fake`` = G(z) (with its graph), pushing D(G(z)) to c; returns
+    its loss."""
     # D's weight gradients of the generator step would be discarded by the next
     # d_opt.zero_grad(): not computing them leaves every result bit for bit the same.
     _requires_grad(d_params, False)
     try:
-        g_loss = lsgan_generator_loss(discriminator(generator(z)).squeeze(-1))
+        g_loss = lsgan_generator_loss(discriminator(fake).squeeze(-1))
         g_opt.zero_grad()
         g_loss.backward()
         g_opt.step()
@@ -200,7 +200,7 @@ def train_lsgan(
         d_loss.backward()
         d_opt.step()
         z = torch.as_tensor(rng.standard_normal((batch_size, noise_dim)), dtype=torch.float32)
-        g_loss = _generator_step(generator, discriminator, g_opt, d_params, z)
+        g_loss = _generator_step(discriminator, g_opt, d_params, generator(z))
     return float(d_loss.detach()), float(g_loss.detach())
 
 
@@ -228,14 +228,15 @@ def train_lsgan_reference(
     for step in range(steps):
         idx = torch.as_tensor(reference_batch(len(x_all), batch_size, step))
         z = torch.as_tensor(rng.standard_normal((batch_size, noise_dim)), dtype=torch.float32)
-        with torch.no_grad():
-            fake = generator(z)
-        d = discriminator(torch.cat([x_all[idx], fake])).squeeze(-1)
+        # The D step leaves G as it is, so the G(z) it sees, kept with its graph, is also the
+        # G(z) of the G step: one generator forward a step instead of two, the same bits.
+        fake = generator(z)
+        d = discriminator(torch.cat([x_all[idx], fake.detach()])).squeeze(-1)
         d_loss = lsgan_joint_discriminator_loss(d, torch.cat([t_all[idx], t_fake]))
         d_opt.zero_grad()
         d_loss.backward()
         d_opt.step()
-        g_loss = _generator_step(generator, discriminator, g_opt, d_params, z)
+        g_loss = _generator_step(discriminator, g_opt, d_params, fake)
     return float(d_loss.detach()), float(g_loss.detach())
 
 
@@ -314,10 +315,8 @@ class GoalGAN(Curriculum[GoalGANParams]):
                 )
                 self.discriminator = mlp(d_sizes)
         self._train_gan = train_lsgan_reference if params.gan == "reference" else train_lsgan
-        self.g_opt = torch.optim.RMSprop(self.generator.parameters(), lr=params.lr, foreach=True)
-        self.d_opt = torch.optim.RMSprop(
-            self.discriminator.parameters(), lr=params.lr, foreach=True
-        )
+        self.g_opt = LeanRMSprop(self.generator.parameters(), lr=params.lr)
+        self.d_opt = LeanRMSprop(self.discriminator.parameters(), lr=params.lr)
         self.success_buffer = np.zeros((0, space.dim))
         self.queue: list[np.ndarray] = []  # goals still to hand out (each rollouts_per_goal times)
         self.pending: dict[tuple, list[float]] = {}  # goal -> successes so far
@@ -356,8 +355,7 @@ class GoalGAN(Curriculum[GoalGANParams]):
                 goals[replay] = self.success_buffer[
                     rng.integers(len(self.success_buffer), size=int(replay.sum()))
                 ]
-        goals = goals + rng.standard_normal(goals.shape) * (p.delta_noise * self.range)
-        return self.ctx.space.project(goals)
+        return self._noisy(goals, rng)
 
     def _generate(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """n goals G(z), z ~ N(0, I)."""
@@ -365,9 +363,8 @@ class GoalGAN(Curriculum[GoalGANParams]):
         with torch.no_grad(), single_threaded(blas=False):
             return self.generator(z).numpy().astype(float)
 
-    def _generated_goals(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """n goals G(z) plus noise, clipped to the box (no replays)."""
-        goals = self._generate(n, rng)
+    def _noisy(self, goals: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """goals + N(0, (delta_noise * range)^2), clipped to the box; goals: (n, d)."""
         goals = goals + rng.standard_normal(goals.shape) * (self.params.delta_noise * self.range)
         return self.ctx.space.project(goals)
 
@@ -394,13 +391,12 @@ class GoalGAN(Curriculum[GoalGANParams]):
                 out.append(self.queue.pop(0))
             elif len(self.success_buffer) and self.rng.random() < p.p_success:
                 goal = self.success_buffer[self.rng.integers(len(self.success_buffer))]
-                goal = goal + self.rng.standard_normal(goal.shape) * (p.delta_noise * self.range)
-                goal = self.ctx.space.project(goal[None])[0]
+                goal = self._noisy(goal[None], self.rng)[0]
                 key = self._key(goal)
                 self.replayed[key] = self.replayed.get(key, 0) + 1
                 out.append(goal)
             else:
-                goal = self._generated_goals(1, self.rng)[0]
+                goal = self._noisy(self._generate(1, self.rng), self.rng)[0]
                 out.append(goal)
                 self.queue.extend([goal.copy() for _ in range(p.rollouts_per_goal - 1)])
         return np.stack(out)
