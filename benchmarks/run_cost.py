@@ -15,9 +15,11 @@ records its wall time and CPU time (``os.wait4``, user + system) and splits the 
 - curriculum: sum of ``time_s - learn_s - eval_s`` (``observe`` + ``update`` + bookkeeping:
   ALP-GMM and GoalGAN do their fitting in ``observe``, so ``update_s`` alone would miss it);
 - eval: sum of ``eval_s``;
-- checkpoint: sum of ``checkpoint_s`` (snapshot + checkpoint + metrics files, each iteration);
+- checkpoint: sum of ``checkpoint_s`` (writing the agent into each iteration's checkpoint);
 - start-up and the rest: wall - sum(``time_s``) - sum(``checkpoint_s``): imports, building the
-  session, the first snapshot, the final model.
+  session, the final model, and what every iteration does outside both columns: pickling the
+  loop and curriculum state into the checkpoint, the snapshot, the metrics files (a few ms an
+  iteration; GoalGAN's networks make it about 15 ms).
 
 Per run it reports run / learn = wall / sum(learn_s) (goal <= 1.3) and the median per-iteration
 curriculum time over the iterations that update / the median ``learn_s`` (goal <= 0.25). From

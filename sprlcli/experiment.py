@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from sprlcli import __version__
 from sprlcli.atomic import atomic_write
 from sprlcli.config import RunConfig
 from sprlcli.errors import ConfigError, PluginError, excerpt, reason
@@ -473,8 +474,6 @@ class ExperimentDir:
                 "integer; `sprl reproduce` writes this file."
             )
         if fmt > RECORD_FORMAT:
-            from sprlcli import __version__
-
             raise ConfigError(
                 f"{path} is written in record format {fmt} by a newer sprl; this sprl "
                 f"({__version__}) reads formats up to {RECORD_FORMAT}, and would misread its "
