@@ -29,14 +29,15 @@ def _scalar_dtype() -> torch.dtype:
 
 class LeanRMSprop(torch.optim.RMSprop):
     """torch's RMSprop (foreach; no momentum, centring or weight decay) stepped without
-    torch.optim's per-step bookkeeping.
+    RMSprop.step's per-step bookkeeping.
 
-    ``Optimizer.step`` wraps every step in profiler records, hooks and a graph break, which
-    costs as much as a GoalGAN network's update itself (about 0.5 ms a step, twice per GAN
-    step). This class runs the same ``torch._foreach_*`` calls as
-    ``torch.optim.RMSprop(foreach=True)`` in the same order, so its parameters and state are the
-    same bit for bit (a test pins it), and it keeps RMSprop's state_dict: checkpoints of either
-    load into the other.
+    ``RMSprop.step`` re-collects every group's state, switches grad mode behind a dynamo graph
+    break and groups the tensors by device and dtype at every step: on GoalGAN's small networks
+    that costs about as much as the update's arithmetic. This step runs the same
+    ``torch._foreach_*`` calls as ``torch.optim.RMSprop(foreach=True)`` in the same order, so
+    parameters and state are the same bit for bit (a test pins it), and it keeps RMSprop's
+    state_dict: checkpoints of either load into the other. Optimiser hooks still run (torch
+    wraps every optimiser's ``step`` with them).
     """
 
     def __init__(self, params: Iterable[torch.nn.Parameter], lr: float) -> None:
