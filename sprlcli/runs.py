@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from sprlcli import state_pickle
 from sprlcli.atomic import atomic_write, umask_mode
 from sprlcli.config import RunConfig, load_yaml, to_yaml, validate
 from sprlcli.errors import ConfigError, excerpt, reason
@@ -491,7 +492,7 @@ class RunDir:
             os.chmod(tmp, umask_mode(0o777))
             save_agent(str(tmp / "agent.zip"))
             with (tmp / "state.pkl").open("wb") as fh:
-                pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
+                state_pickle.dump(state, fh)
             final = self.checkpoints / name
             if final.exists():
                 shutil.rmtree(final)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import io
 import pickle
 import shutil
 import tempfile
@@ -30,6 +31,7 @@ from typing import Any, cast
 import gymnasium as gym
 import numpy as np
 
+from sprlcli import state_pickle
 from sprlcli.api import (
     Agent,
     AgentContext,
@@ -502,7 +504,9 @@ class _CurriculumCheck:
     def round_trip(self, cur: Curriculum) -> None:
         """A fresh instance that loads ``cur``'s pickled state continues exactly as ``cur``."""
         try:
-            state = pickle.loads(pickle.dumps(cur.state_dict()))
+            buffer = io.BytesIO()
+            state_pickle.dump(cur.state_dict(), buffer)  # as a checkpoint pickles it
+            state = pickle.loads(buffer.getvalue())
         except Exception as exc:
             raise self.fail(
                 "state_dict pickles", f"checkpoints pickle state_dict(), which raised {exc!r}"
