@@ -8,7 +8,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from sprl_agents.sb3 import build_policy_kwargs, without_distribution_checks
+from sprl_agents.sb3 import (
+    _predicts_gaussian_mean,
+    build_policy_kwargs,
+    without_distribution_checks,
+)
 from stable_baselines3 import PPO
 
 from sprlcli.api import BatchEnv
@@ -120,3 +124,41 @@ def test_a_diverging_run_exits_1_in_one_paragraph_and_saves_no_nan_checkpoint(sp
     for ckpt in (out / "checkpoints").glob("iter_*"):
         model = PPO.load(ckpt / "agent.zip", device="cpu")
         assert all(bool(torch.isfinite(p).all()) for p in model.policy.parameters())
+
+
+def test_ppo_predicts_the_actions_sb3_predicts_bit_for_bit():
+    cfg = resolve(
+        RunConfig.model_validate(
+            {
+                "env": {"name": "point_mass"},
+                "agent": {"name": "ppo"},
+                "train": {"n_envs": 4, "steps_per_iteration": 256},
+            }
+        ),
+        "test",
+    )
+    session = Session.build(cfg)
+    agent, model = session.agent, session.agent.model
+    agent.learn(256)  # weights away from their initialisation
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((50, *model.observation_space.shape)).astype(np.float32)
+    assert _predicts_gaussian_mean(model.policy, obs)  # sprl's own path, not SB3's
+    sb3 = lambda o, det=True: model.predict(o, deterministic=det)[0]  # noqa: E731
+    for batch in (obs, obs[:1], obs.astype(np.float64)):
+        model.policy.set_training_mode(True)  # where PPO's update leaves it
+        ours = agent.predict(batch, deterministic=True)
+        assert not any(m.training for m in model.policy.modules())  # as SB3's predict sets it
+        assert ours.dtype == sb3(batch).dtype and ours.shape == (len(batch), 2)
+        assert np.array_equal(ours, sb3(batch))
+    with torch.no_grad():  # actions far outside the box: both clip them the same
+        model.policy.action_net.weight.mul_(1e4)
+    clipped = agent.predict(obs)
+    assert np.array_equal(clipped, sb3(obs))
+    assert (np.abs(clipped) == model.action_space.high).any()
+    # A single unbatched observation and stochastic actions are SB3's own.
+    assert np.array_equal(agent.predict(obs[0]), sb3(obs[0]))
+    torch.manual_seed(1)
+    stochastic = agent.predict(obs, deterministic=False)
+    torch.manual_seed(1)
+    assert np.array_equal(stochastic, sb3(obs, False))
+    session.vec.close()

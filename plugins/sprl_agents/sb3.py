@@ -20,11 +20,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
+import gymnasium as gym
 import numpy as np
 import torch
 from pydantic import ConfigDict, TypeAdapter, ValidationError, model_validator
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.preprocessing import is_image_space
 
 from sprlcli.api import API_VERSION, Agent, AgentContext, PluginParams
 from sprlcli.errors import TrainingDiverged, did_you_mean, excerpt
@@ -296,6 +300,27 @@ def without_distribution_checks() -> Iterator[None]:
         dist.set_default_validate_args(before)
 
 
+def _predicts_gaussian_mean(policy: Any, obs: np.ndarray) -> bool:
+    """Whether ``policy.predict(obs, deterministic=True)`` is SB3's ActorCriticPolicy taking
+    the mean of a diagonal Gaussian over a Box action space, unsquashed, for a batch of
+    non-image Box observations (what :meth:`PPOAgent.predict` computes directly)."""
+    cls = type(policy)
+    return (
+        isinstance(policy, ActorCriticPolicy)
+        and all(
+            getattr(cls, name) is getattr(ActorCriticPolicy, name)
+            for name in ("predict", "_predict", "get_distribution", "_get_action_dist_from_latent")
+        )
+        and type(policy.action_dist) is DiagGaussianDistribution
+        and not policy.squash_output
+        and isinstance(policy.action_space, gym.spaces.Box)
+        and isinstance(policy.observation_space, gym.spaces.Box)
+        and not is_image_space(policy.observation_space)
+        and obs.ndim == len(policy.observation_space.shape) + 1
+        and obs.shape[1:] == policy.observation_space.shape
+    )
+
+
 class SB3Agent(Agent):
     """Shared adapter: the loop's VecEnv goes in, ``learn`` continues where it stopped."""
 
@@ -345,7 +370,9 @@ class SB3Agent(Agent):
             )
 
     def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        action, _ = self.model.predict(obs, deterministic=deterministic)
+        # The checks of the Normal SB3 builds per call only check; SB3's actions are the same.
+        with without_distribution_checks():
+            action, _ = self.model.predict(obs, deterministic=deterministic)
         return action
 
     def save(self, path: str, include_buffers: bool = True) -> None:
@@ -415,6 +442,32 @@ class PPOAgent(SB3Agent):
         with torch.no_grad():
             t, _ = policy.obs_to_tensor(obs)
             return policy.predict_values(t).cpu().numpy().reshape(-1)
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """Actions for a batch of observations, those of ``PPO.predict``.
+
+        The deterministic action of SB3's default policy (a diagonal Gaussian, Box spaces) is
+        the Gaussian's mean, mu(s) = action_net(forward_actor(features(s))), clipped to the
+        action box. This computes it with the same modules, without SB3's per-call checks and
+        the ``Normal`` it builds only to read its mean: the same actions bit for bit (a test
+        pins it) in about half the time of a call, which is most of an evaluation (its
+        episodes step together, one call a step). Anything else goes through SB3.
+        """
+        policy = self.model.policy
+        space = self.model.action_space
+        obs = np.asarray(obs)
+        if not (deterministic and _predicts_gaussian_mean(policy, obs)):
+            return super().predict(obs, deterministic)
+        assert isinstance(space, gym.spaces.Box)  # _predicts_gaussian_mean checked it
+        if policy.training:  # as SB3 sets it (all modules at once), at ~80 us a call
+            policy.set_training_mode(False)
+        with torch.no_grad():
+            features = super(ActorCriticPolicy, policy).extract_features(
+                torch.as_tensor(obs, device=policy.device), policy.pi_features_extractor
+            )
+            mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
+        actions = mean.cpu().numpy().reshape((-1, *space.shape))
+        return np.clip(actions, space.low, space.high)
 
 
 class SACAgent(SB3Agent):
