@@ -2,14 +2,14 @@
 
 A checkpoint's ``state.pkl`` holds the curriculum's torch state (GoalGAN's networks and
 their RMSprop state, VDS's Q ensemble and its Adam state) next to numpy arrays and plain
-Python values. Pickle reduces a torch tensor through its storage, about 85 us a tensor
-(measured: 40 tensors of GoalGAN's 0.7 MiB took 3.8 ms, the same data as numpy arrays 0.2
-ms), and the state is written every iteration. :func:`dump` pickles a plain CPU tensor as
-``tensor_from_array(tensor.numpy())`` instead: the same dtype, shape and values bit for bit,
-read back as a torch tensor by a plain ``pickle.load``. Tensors numpy cannot hold (bfloat16,
-on another device, needing grad, quantized, sparse, a subclass such as ``nn.Parameter``)
-keep torch's own reduction; so do checkpoints written before this existed, which load as
-they did.
+Python values, and the loop writes it every iteration. Pickle reduces a torch tensor through
+its storage, about 85 us a tensor: GoalGAN's whole state (40 tensors, 0.7 MiB) took 3.9 ms.
+:func:`dump` pickles a plain CPU tensor as ``tensor_from_array(tensor.numpy())`` instead (0.9
+ms for that state): the same dtype, shape and values bit for bit, read back as a torch tensor
+by a plain ``pickle.load``. Tensors numpy cannot hold or that carry more than their values
+(bfloat16, on another device, needing grad, quantized, sparse, a subclass such as
+``nn.Parameter``, Python attributes set on them) keep torch's own reduction; so do
+checkpoints written before this existed, which load as they did.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ class _StatePickler(pickle.Pickler):
             and not obj.is_quantized
             and not obj.is_conj()
             and not obj.is_neg()
+            and not vars(obj)  # Python attributes set on it, which torch's pickling keeps
         ):
             try:
                 array = obj.numpy()

@@ -89,15 +89,19 @@ def test_loaded_tensors_are_writable_and_load_into_a_network_and_optimiser():
 
 def test_tensors_numpy_cannot_hold_keep_torchs_own_pickling():
     param = torch.nn.Parameter(torch.randn(2))
+    tagged = torch.zeros(2)
+    tagged.origin = "note"  # type: ignore[attr-defined]
     state = {
+        "tagged": tagged,
         "bf16": torch.tensor([1.5, -2.0], dtype=torch.bfloat16),
         "grad": torch.randn(2, requires_grad=True),
         "param": param,
         "conj": torch.tensor([1 + 2j]).conj(),
     }
     back = pickle.loads(_dumped(state))
-    for key in ("bf16", "grad", "param"):
+    for key in ("bf16", "grad", "param", "tagged"):
         _assert_same(state[key], back[key])
+    assert back["tagged"].origin == "note"
     assert torch.equal(back["conj"].resolve_conj(), state["conj"].resolve_conj())
 
 
