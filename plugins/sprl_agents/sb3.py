@@ -448,10 +448,12 @@ class PPOAgent(SB3Agent):
 
         The deterministic action of SB3's default policy (a diagonal Gaussian, Box spaces) is
         the Gaussian's mean, mu(s) = action_net(forward_actor(features(s))), clipped to the
-        action box. This computes it with the same modules, without SB3's per-call checks and
-        the ``Normal`` it builds only to read its mean: the same actions bit for bit (a test
-        pins it) in about half the time of a call, which is most of an evaluation (its
-        episodes step together, one call a step). Anything else goes through SB3.
+        action box. This computes it with the same modules, without SB3's per-call checks, its
+        switch of every module to eval mode and the ``Normal`` it builds only to read its mean:
+        the same actions bit for bit (a test pins it) in about 40 % less time a call (290 us
+        against 470 us for 50 point-mass observations), and the calls are most of an
+        evaluation (its episodes step together, one call a step). Anything else goes through
+        SB3.
         """
         policy = self.model.policy
         space = self.model.action_space
