@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import signal
 import subprocess
 import sys
@@ -37,10 +38,19 @@ PLUGIN_PKG = Path(__file__).parent / "plugin_pkg"
 
 
 @pytest.fixture(scope="module")
-def installed_plugin():
-    """tests/plugin_pkg (a third-party curriculum, fixed_context) pip-installed for a module."""
+def installed_plugin(tmp_path_factory):
+    """tests/plugin_pkg (a third-party curriculum, fixed_context) pip-installed for a module.
+
+    Built from a copy: a build in place leaves ``sprl_example_plugin.egg-info`` in
+    tests/plugin_pkg, which pytest puts on sys.path (the package has a conftest.py), so every
+    later session would still find the plugin's entry points after the uninstall and collect
+    tests for it that a fresh checkout does not.
+    """
+    source = tmp_path_factory.mktemp("plugin") / "plugin_pkg"
+    ignore = shutil.ignore_patterns("build", "*.egg-info", "__pycache__", ".pytest_cache")
+    shutil.copytree(PLUGIN_PKG, source, ignore=ignore)
     pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation"]
-    subprocess.run([*pip, str(PLUGIN_PKG)], check=True)
+    subprocess.run([*pip, str(source)], check=True)
     yield
     subprocess.run(
         [sys.executable, "-m", "pip", "uninstall", "--yes", "--quiet", "sprl-example-plugin"],
