@@ -14,6 +14,7 @@ checkpoints written before this existed, which load as they did.
 
 from __future__ import annotations
 
+import io
 import pickle
 import sys
 from typing import IO, Any
@@ -61,3 +62,10 @@ def dump(state: Any, fh: IO[bytes]) -> None:
         pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
     else:
         _StatePickler(fh, torch).dump(state)
+
+
+def dumps(state: Any) -> bytes:
+    """:func:`dump` into bytes."""
+    buffer = io.BytesIO()
+    dump(state, buffer)
+    return buffer.getvalue()

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import io
 import pickle
 import shutil
 import tempfile
@@ -504,9 +503,7 @@ class _CurriculumCheck:
     def round_trip(self, cur: Curriculum) -> None:
         """A fresh instance that loads ``cur``'s pickled state continues exactly as ``cur``."""
         try:
-            buffer = io.BytesIO()
-            state_pickle.dump(cur.state_dict(), buffer)  # as a checkpoint pickles it
-            state = pickle.loads(buffer.getvalue())
+            state = pickle.loads(state_pickle.dumps(cur.state_dict()))  # as a checkpoint does
         except Exception as exc:
             raise self.fail(
                 "state_dict pickles", f"checkpoints pickle state_dict(), which raised {exc!r}"

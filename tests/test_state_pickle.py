@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import pickle
 import sys
 import warnings
@@ -16,9 +15,7 @@ from sprlcli.runs import RunDir
 
 
 def _dumped(state) -> bytes:
-    buffer = io.BytesIO()
-    state_pickle.dump(state, buffer)
-    return buffer.getvalue()
+    return state_pickle.dumps(state)
 
 
 def _assert_same(a, b) -> None:

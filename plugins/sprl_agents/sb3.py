@@ -456,10 +456,10 @@ class PPOAgent(SB3Agent):
         SB3.
         """
         policy = self.model.policy
-        space = self.model.action_space
         obs = np.asarray(obs)
         if not (deterministic and _predicts_gaussian_mean(policy, obs)):
             return super().predict(obs, deterministic)
+        space = policy.action_space
         assert isinstance(space, gym.spaces.Box)  # _predicts_gaussian_mean checked it
         if policy.training:  # as SB3 sets it (all modules at once), at ~80 us a call
             policy.set_training_mode(False)
