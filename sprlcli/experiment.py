@@ -528,8 +528,13 @@ class ExperimentDir:
                 ),
             ),
         }
-        atomic_write(self.spec_copy, plan.spec_yaml or Path(plan.spec_path).read_text())
-        atomic_write(self.record_path, json.dumps(meta, indent=2))
+        # An unchanged record and spec copy are left alone: the report's inputs digest counts
+        # their modification times, so rewriting them would redraw every plot on each rerun.
+        spec_text = plan.spec_yaml or Path(plan.spec_path).read_text()
+        if not _same_text(self.spec_copy, spec_text):
+            atomic_write(self.spec_copy, spec_text)
+        if {**old, "updated": None} != {**meta, "updated": None}:
+            atomic_write(self.record_path, json.dumps(meta, indent=2))
 
     def load(self) -> Experiment:
         """The experiment as the report reads it: spec copy, record and every run's metrics."""
@@ -595,6 +600,13 @@ def as_target(row: dict[str, str], target: str) -> dict[str, str]:
     out = {k: v for k, v in row.items() if k not in own and k not in theirs}
     out.update({new: row[k] for k, new in theirs.items() if k in row})
     return out
+
+
+def _same_text(path: Path, text: str) -> bool:
+    try:
+        return path.read_text() == text
+    except (OSError, UnicodeDecodeError):
+        return False
 
 
 def confined_run_path(exp_dir: Path, raw: Any, meta_path: Path) -> Path:

@@ -157,11 +157,15 @@ def test_reproduce_end_to_end_report_and_rerun(tmp_path, sprl):
             assert (exp / "plots" / f"{name}{ext}").stat().st_size > 1000, name + ext
 
     # Rerun on the finished folder: nothing trains, and a failed claim still exits 5, with
-    # --json too and when --only picks the runs of one curriculum.
+    # --json too and when --only picks the runs of one curriculum. Nothing is rewritten
+    # either: not the record, not the report, not a plot.
+    written = sorted(exp.glob("*.*")) + sorted((exp / "plots").iterdir())
+    mtimes = {p: p.stat().st_mtime_ns for p in written}
     for extra in (["--json"], ["--json", "--only", "random"]):
         again = sprl("reproduce", str(spec), "--out", str(exp), *extra)
         assert again.returncode == 5, (extra, again.stderr[-2000:])
     assert {c["id"] for c in json.loads(again.stdout)["report"]["claims"]} >= {"breaks"}
+    assert {p: p.stat().st_mtime_ns for p in written} == mtimes
 
     rep = sprl("report", str(exp), "--json")
     assert rep.returncode == 5
