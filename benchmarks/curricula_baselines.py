@@ -148,6 +148,50 @@ def ppo_iteration_seconds() -> float:
     return float(np.mean([float(r["learn_s"]) for r in rows[1:]]))
 
 
+def vds_products_seconds(vds: VDS, n: int) -> tuple[float, float, float]:
+    """The matrix products alone of one VDS update, on random data of its exact shapes.
+
+    Per Adam step: two forwards (TD target, online) of every layer as ``baddbmm``, and the
+    online forward's backward, a weight-gradient product for every layer and an input-gradient
+    product for every layer but the first. Returns (seconds for n_ep x n_batch steps, their
+    GFLOPs, the GFLOP/s of a 1024 x 1024 product on this machine for comparison).
+    """
+    assert vds.model is not None
+    p = vds.params
+    e, steps = p.n_members, p.n_ep * min(p.n_batch, n)
+    batch = -(-n // min(p.n_batch, n))  # tensor_split's largest minibatch
+    sizes = [int(vds.model.weights[0].shape[1]), *p.hidden, 1]
+    pairs = list(zip(sizes[:-1], sizes[1:], strict=True))
+    w = [torch.randn(e, a, b) for a, b in pairs]
+    bias = [torch.randn(e, 1, b) for _, b in pairs]
+    h = [torch.randn(e, batch, a) for a, _ in pairs]
+    g = [torch.randn(e, batch, b) for _, b in pairs]
+
+    def one_step() -> None:
+        for _ in range(2):
+            for hi, wi, bi in zip(h, w, bias, strict=True):
+                torch.baddbmm(bi, hi, wi)
+        for i, (hi, wi, gi) in enumerate(zip(h, w, g, strict=True)):
+            torch.bmm(hi.transpose(1, 2), gi)
+            if i > 0:
+                torch.bmm(gi, wi.transpose(1, 2))
+
+    macs = sum(a * b for a, b in pairs)
+    flops = steps * 2 * e * batch * (3 * macs + sum(a * b for a, b in pairs[1:]))
+    one_step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        one_step()
+    products_s = time.perf_counter() - t0
+    big = torch.randn(1024, 1024)
+    big @ big
+    t0 = time.perf_counter()
+    for _ in range(10):
+        big @ big
+    peak = 10 * 2 * 1024**3 / (time.perf_counter() - t0) / 1e9
+    return products_s, flops / 1e9, peak
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=30)
@@ -198,12 +242,21 @@ def main() -> None:
         p.n_batch, np.random.default_rng(0),
     )  # fmt: skip
     train_s = time.perf_counter() - t0
+    products_s, gflop, peak = vds_products_seconds(vds, len(x))
     ppo_s = 6.0 if args.no_ppo else ppo_iteration_seconds()
     print(
         f"vds update: {vds_s:.3f} s, of which ensemble training (5 nets 3x128, 3 epochs x 40 "
         f"minibatches of 4096 transitions) {train_s:.3f} s; PPO iteration (4096 steps, "
         f"learn_s): {ppo_s:.2f} s {'(assumed)' if args.no_ppo else '(measured)'}; VDS update "
         f"share of the iteration {100 * vds_s / (vds_s + ppo_s):.0f}%"
+    )
+    # The floor under any implementation in float32 on this core: the products alone.
+    print(
+        f"vds floor: the training's matrix products alone ({gflop:.1f} GFLOP) take "
+        f"{products_s:.3f} s ({gflop / products_s:.0f} GFLOP/s; a 1024 x 1024 product runs at "
+        f"{peak:.0f}), {100 * products_s / train_s:.0f}% of the training; products / PPO "
+        f"iteration = {products_s / ppo_s:.2f} (at the 1024 x 1024 rate "
+        f"{gflop / peak / ppo_s:.2f}), against the goal update / learn <= 0.25"
     )
 
 
