@@ -35,6 +35,11 @@ projection is the sum over curricula of measured wall x runs / jobs. ``--no-shar
 same 4096 steps per iteration in 4096 / N steps per env): what PPO's own cost does to the
 projection, as a decision about the spec rather than about sprl's overhead.
 
+``--set KEY=VALUE`` (repeatable) changes every run's config as ``sprl train --set`` does, with
+the value read as YAML (``--set curriculum.params.hidden=[64,64]``): the cost of other
+settings, e.g. a cheaper VDS, as evidence for a decision about them. Keep such results apart
+(``--results``); the table names the settings.
+
 ``--iterations N`` trains only N iterations (for development); the table then extrapolates
 each part to 200 iterations (per-iteration parts x 200 / N, start-up once) and says so.
 One-off costs inside an iteration are multiplied with it (POT's import at WB-SPRL's and
@@ -126,6 +131,20 @@ def run_config(
     if n_envs is not None:
         cfg["train"]["n_envs"] = n_envs
     return cfg, len(p.runs)
+
+
+def apply_set(cfg: dict[str, Any], assignment: str) -> None:
+    """Set ``cfg[a][b]... = value`` for ``a.b...=value``; the value is read as YAML."""
+    key, sep, raw = assignment.partition("=")
+    if not sep or not key.strip():
+        raise SystemExit(f"--set {assignment!r}: expected KEY=VALUE")
+    *path, last = key.strip().split(".")
+    node = cfg
+    for part in path:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise SystemExit(f"--set {assignment!r}: {part} is not a section of the config")
+    node[last] = yaml.safe_load(raw)
 
 
 def train_once(cfg: dict[str, Any], work: Path) -> dict[str, Any]:
@@ -316,6 +335,14 @@ def main() -> None:
         help="plan as share_runs: false (a run per target for every curriculum)",
     )
     ap.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="change every run's config (YAML value), e.g. curriculum.params.hidden=[64,64]",
+    )
+    ap.add_argument(
         "--label",
         default=None,
         help="what to record as the commit (default: git describe of this checkout); e.g. "
@@ -329,6 +356,8 @@ def main() -> None:
             cfg, count = run_config(
                 name, args.target, args.iterations, args.n_envs, not args.no_share
             )
+            for assignment in args.sets:
+                apply_set(cfg, assignment)
             load = os.getloadavg()
             with tempfile.TemporaryDirectory(prefix=f"run_cost_{name}_") as tmp:
                 res = train_once(cfg, Path(tmp))
@@ -339,6 +368,7 @@ def main() -> None:
                 "runs_in_profile": count,
                 "eval_targets": [cfg["env"]["target"], *cfg["train"]["eval_targets"]],
                 "parts": split(res, cfg["train"]["n_offset"]),
+                "settings": args.sets,
                 "load_before": load,
                 "load_after": os.getloadavg(),
                 "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
@@ -370,6 +400,9 @@ def main() -> None:
         f"{max(r['load_after'][0] for r in records):.1f}; target {records[0]['target']}; "
         f"n_envs {', '.join(sorted({str(r.get('n_envs', 16)) for r in records}))}."
     )
+    settings = sorted({" ".join(r.get("settings", [])) for r in records} - {""})
+    if settings:
+        print(f"Settings changed from the spec's: {'; '.join(settings)}.")
     print()
     print(table(records, args.jobs))
 

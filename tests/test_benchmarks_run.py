@@ -24,7 +24,10 @@ SMALLEST = {
     "envs_stump_tracks.py": ["--steps", "200"],
     "ot_toolkit.py": ["--sizes", "200", "--repeats", "1", "--backends", "sinkhorn/tensorized"],
     "replay_checkpoint.py": ["--buffer-size", "1000", "--steps", "100", "--checkpoints", "2"],
-    "run_cost.py": ["--curricula", "default", "--iterations", "2", "--results", "{tmp}"],
+    "run_cost.py": [
+        *("--curricula", "default", "--iterations", "2", "--results", "{tmp}"),
+        *("--set", "train.eval_episodes=4"),
+    ],
     "throughput.py": ["--steps", "4096", "--repeats", "1", "--n-envs", "4"],
 }
 
@@ -45,3 +48,7 @@ def test_the_benchmark_runs_at_its_smallest_settings(script, tmp_path):
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert done.stdout.strip(), f"{script} printed nothing"
+    if script == "run_cost.py":  # the runs took the --set, and the table says so
+        assert "Settings changed from the spec's: train.eval_episodes=4." in done.stdout
+        record = (tmp_path / "results" / "default.json").read_text()
+        assert '"train.eval_episodes=4"' in record
