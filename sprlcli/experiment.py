@@ -483,7 +483,8 @@ class ExperimentDir:
 
     def write_record(self, plan: Plan) -> None:
         """Write spec.yaml and experiment.json for ``plan``: every run ever requested here
-        (runs an earlier command asked for stay listed), in the spec's order."""
+        (runs an earlier command asked for stay listed), in the spec's order. A file whose
+        content would not change (but for the record's ``updated`` time) is not rewritten."""
         from sprlcli.specs import spec_digest
 
         old = self.read_record() if self.record_path.exists() else {}
