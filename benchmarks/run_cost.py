@@ -134,17 +134,15 @@ def run_config(
 
 
 def apply_set(cfg: dict[str, Any], assignment: str) -> None:
-    """Set ``cfg[a][b]... = value`` for ``a.b...=value``; the value is read as YAML."""
-    key, sep, raw = assignment.partition("=")
-    if not sep or not key.strip():
-        raise SystemExit(f"--set {assignment!r}: expected KEY=VALUE")
-    *path, last = key.strip().split(".")
-    node = cfg
-    for part in path:
-        node = node.setdefault(part, {})
-        if not isinstance(node, dict):
-            raise SystemExit(f"--set {assignment!r}: {part} is not a section of the config")
-    node[last] = yaml.safe_load(raw)
+    """Apply ``a.b=value`` to ``cfg`` as ``sprl train --set`` does (the value read as YAML)."""
+    from sprlcli.config import apply_set as set_in_config
+    from sprlcli.config import parse_set
+    from sprlcli.errors import ConfigError
+
+    try:
+        set_in_config(cfg, *parse_set(assignment))
+    except ConfigError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 def train_once(cfg: dict[str, Any], work: Path) -> dict[str, Any]:
