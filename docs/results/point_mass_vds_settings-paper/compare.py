@@ -84,7 +84,7 @@ def main() -> None:
                 p_succ = welch_p(row, committed[target], METRICS[1])
                 cells[2] = f"p = {p_succ:.2g}"
                 record.update(success_p_vs_committed=p_succ)
-            runs = "10 separate" if tag == "committed" else "10 shared"
+            runs = f"{row['seeds']} {'separate' if tag == 'committed' else 'shared'}"
             print(
                 f"| {target} | {label} | {runs} | {ret:.2f} ± {float(ret_sem):.2f} "
                 f"| {suc:.2f} ± {float(suc_sem):.2f} | {iqm} | " + " | ".join(cells) + " |"
