@@ -10,8 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
-SETTINGS = ("paper", "e1", "h64x2", "e1h64x2")
+from compare import SETTINGS  # this folder's compare.py: the settings and their labels
 
 
 def main() -> None:

@@ -10,19 +10,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from compare import SETTINGS  # this folder's compare.py: the settings and their labels
 
 ROOT = Path(sys.argv[1])
 OUT = Path(sys.argv[2])
-VARIANTS = {
-    "paper": "the paper's: n_ep 3, 3 x 128",
-    "e1": "n_ep 1, 3 x 128",
-    "h64x2": "n_ep 3, 2 x 64",
-    "e1h64x2": "n_ep 1, 2 x 64",
-}
 fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
 COLUMNS = [("mu1", "eval_discounted_return"), ("mu2", "eval_mu2_discounted_return")]
 for ax, (target, col) in zip(axes, COLUMNS, strict=True):
-    for tag, label in VARIANTS.items():
+    for tag, label in SETTINGS.items():
         runs = sorted((ROOT / tag / "runs").glob("*/vds/seed*"))
         curves = []
         for r in runs:
