@@ -35,9 +35,12 @@ from sprlcli.reproduce_cmd import report, reproduce
 if TYPE_CHECKING:
     pass
 
-EXIT_CODES_HELP = """Exit codes: 0 ok; 1 runtime failure; 2 usage; 3 config or input error;
-4 plugin error; 5 runs completed but a paper claim failed; 130 interrupted (the last
-checkpoint is kept; resume with --resume)."""
+# One line: typer's rich help keeps a docstring's single newlines and wraps as well.
+EXIT_CODES_HELP = (
+    "Exit codes: 0 ok; 1 runtime failure; 2 usage; 3 config or input error; "
+    "4 plugin error; 5 runs completed but a paper claim failed; 130 interrupted (the last "
+    "checkpoint is kept; resume with --resume)."
+)
 
 
 def _click_exceptions(name: str) -> tuple[type[BaseException], ...]:

@@ -389,7 +389,11 @@ def spec_dirs() -> list[Path]:
         if part:
             dirs.append(Path(part))
     dirs.append(Path.cwd() / "reproductions")
-    return dirs
+    # An editable install's package data is the checkout's folder: list each folder once.
+    unique: dict[Path, Path] = {}
+    for d in dirs:
+        unique.setdefault(d.resolve(), d)
+    return list(unique.values())
 
 
 def bundled_specs() -> dict[str, Path]:

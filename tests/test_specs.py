@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -19,6 +20,7 @@ from sprlcli.specs import (
     load_spec,
     parse_only,
     parse_seeds,
+    spec_dirs,
 )
 
 BUNDLED = ("point_mass", "maze", "pick_and_place", "stump_tracks")
@@ -161,6 +163,20 @@ def test_find_spec_by_name_path_and_env_var(tmp_path, monkeypatch):
     monkeypatch.setenv("SPRL_REPRODUCTIONS", str(d))
     assert find_spec("mine") == d / "mine.yaml"
     assert load_spec(find_spec("mine")).name == "tiny"
+
+
+def test_spec_folders_are_searched_and_named_once(tmp_path, monkeypatch):
+    # The checkout's reproductions/ is also the editable install's package data, and a user may
+    # name it (or the working directory's) in SPRL_REPRODUCTIONS again.
+    checkout = Path(__file__).resolve().parents[1] / "reproductions"
+    monkeypatch.chdir(checkout.parent)
+    monkeypatch.setenv("SPRL_REPRODUCTIONS", os.pathsep.join([str(checkout), str(tmp_path)]))
+    dirs = [d.resolve() for d in spec_dirs()]
+    assert len(dirs) == len(set(dirs))
+    assert checkout in dirs and tmp_path.resolve() in dirs
+    with pytest.raises(ConfigError) as err:
+        find_spec("nope")
+    assert str(err.value).count(str(checkout)) == 1
 
 
 def test_schema_error_through_cli_exits_3(tmp_path, sprl):
