@@ -48,6 +48,7 @@ def prepare_resume(
 def _prepare_locked(
     run: RunDir, iterations: int | None, argv: list[str], device: str | None
 ) -> tuple[RunDir, RunConfig, Session | None]:
+    run.read_meta()  # refuse now a meta.json that record_resume could not append to
     where = str(run.config_path)
     saved = run.read_config()
     started_on = saved.train.device

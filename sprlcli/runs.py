@@ -388,13 +388,35 @@ class RunDir:
         self.complete_marker.unlink(missing_ok=True)
         shutil.rmtree(self.final_model.parent, ignore_errors=True)
 
+    def read_meta(self) -> dict[str, Any]:
+        """meta.json as a mapping ({} when there is none). A ConfigError naming it when it
+        cannot be read or is not a JSON object: writing it again would lose the run's command,
+        versions and host, so a resume refuses before it changes anything."""
+        try:
+            text = self.meta_path.read_text()
+        except FileNotFoundError:
+            return {}
+        except (OSError, UnicodeDecodeError) as exc:
+            problem = f"cannot be read ({reason(exc)})"
+        else:
+            try:
+                meta = json.loads(text)
+            except json.JSONDecodeError as exc:
+                problem = f"is not valid JSON ({exc})"
+            else:
+                if isinstance(meta, dict):
+                    return meta
+                problem = f"holds {type(meta).__name__} {excerpt(meta)}, not a JSON object"
+        raise ConfigError(
+            f"{self.meta_path} {problem}. It records the run's command, package versions and "
+            "host, and a resume appends to it. Nothing was changed. Restore the file, or move "
+            "it aside to resume without that record."
+        )
+
     def record_resume(self, argv: list[str], done: int, device: str | None = None) -> None:
         """Append this resume (command, iteration, package versions and changes, the torch
-        device it trains on) to meta.json."""
-        try:
-            meta = json.loads(self.meta_path.read_text())
-        except (OSError, json.JSONDecodeError):
-            meta = {}
+        device it trains on) to meta.json (:meth:`read_meta`)."""
+        meta = self.read_meta()
         versions = package_versions()
         entry = {
             "command": argv,
