@@ -689,6 +689,11 @@ def _unfinished(run: Path) -> Path:
     return run
 
 
+def _with_meta(run: Path, text: str) -> Path:
+    (run / "meta.json").write_text(text)
+    return run
+
+
 def _npy_header_only(path: Path, shape: tuple[int, ...]) -> Path:
     import numpy as np
 
@@ -831,6 +836,26 @@ BAD_INPUTS = [
         lambda t, r: ["train", "--resume", str(_unfinished(r)), "--iterations", str(10**20)],
         3,
         "train.iterations",
+    ),
+    # A resume appends to meta.json: one it cannot read must not be replaced (the run's
+    # command, versions and host) nor a complete run reopened before the error.
+    (
+        "resume, meta.json cut short",
+        lambda t, r: [
+            "train",
+            "--resume",
+            str(_with_meta(r, '{"command": [')),
+            "--iterations",
+            "3",
+        ],
+        3,
+        "meta.json is not valid JSON",
+    ),
+    (
+        "resume, meta.json a list",
+        lambda t, r: ["train", "--resume", str(_with_meta(r, "[1, 2]")), "--iterations", "3"],
+        3,
+        "not a JSON object",
     ),
     ("--out ''", lambda t, r: ["train", "--out", ""], 2, "--out"),
     ("--resume ''", lambda t, r: ["train", "--resume", ""], 2, "--resume"),
