@@ -326,12 +326,10 @@ def write_outputs(
     digest = inputs_digest(exp, plots, report.aggregate)
     if not force and _stored_digest(d / "report.json") == digest:
         return []
-    data = {**report.as_dict(), "inputs_digest": digest}
-    atomic_write(d / "report.json", json.dumps(data, indent=2))
     atomic_write(d / "report.md", render_markdown(report))
     atomic_write(d / "results.csv", render_csv(report))
     atomic_write(d / "claims.csv", render_claims_csv(report))
-    written = [d / "report.json", d / "report.md", d / "results.csv", d / "claims.csv"]
+    written = [d / "report.md", d / "results.csv", d / "claims.csv"]
     if plots:
         from sprlcli.figures import plot_contexts, plot_curves
 
@@ -339,4 +337,8 @@ def write_outputs(
         pdir.mkdir(exist_ok=True)
         written += plot_curves(exp, pdir)
         written += plot_contexts(exp, pdir)
-    return written
+    # report.json carries the digest that says "these files are current": it goes last, so a
+    # report cut short (a full disk, a plot that failed) is written again by the next call.
+    data = {**report.as_dict(), "inputs_digest": digest}
+    atomic_write(d / "report.json", json.dumps(data, indent=2))
+    return [d / "report.json", *written]

@@ -1174,6 +1174,21 @@ def test_report_no_write_with_the_digest_write_and_aggregate(tmp_path, capsys, m
     assert rc == 3 and "read-only" in out and "Traceback" not in out, out
 
 
+def test_a_report_cut_short_is_written_again_by_the_next(tmp_path, capsys, monkeypatch):
+    """report.json's digest says the files are current, so it is written last: a report that
+    failed half-way (here report.md cannot be replaced) is not mistaken for a current one."""
+    metrics = b"iteration,env_steps,eval_discounted_return\n1,512,0.25\n2,1024,0.5\n"
+    exp = _experiment(tmp_path, metrics)
+    (exp / "report.md").mkdir()
+    rc, _ = _main(capsys, monkeypatch, "report", str(exp), "--no-plots")
+    assert rc != 0 and not (exp / "report.json").exists()
+    (exp / "report.md").rmdir()
+    rc, out = _main(capsys, monkeypatch, "report", str(exp), "--no-plots")
+    assert rc == 0 and "no run changed" not in out, out
+    assert "0.5" in (exp / "report.md").read_text()
+    assert "inputs_digest" in json.loads((exp / "report.json").read_text())
+
+
 def _sprl_interrupted_at(tmp_path: Path, setup: str, *argv: str) -> subprocess.CompletedProcess:
     """Run ``sprl ARGV`` in a fresh interpreter whose ``setup`` sends it SIGINT at one point.
 
