@@ -242,7 +242,8 @@ def format_validation(
             allowed = list(holder.model_fields) if holder is not None else None
             msg = f"unknown {noun}" + did_you_mean(loc[-1], allowed or [], clause=True)
             if allowed is not None:
-                msg += f" Allowed: {', '.join(allowed) or 'none'}"
+                end = "" if msg.endswith("?") else "."
+                msg += f"{end} Allowed: {', '.join(allowed) or 'none'}"
         elif err["type"] == "missing":
             msg = f"required {noun} missing"
         elif "input" in err and not isinstance(err["input"], dict):

@@ -812,6 +812,18 @@ BAD_INPUTS = [
         "net_arch",
     ),
     (
+        "policy_kwargs.foo",
+        lambda t, r: _train(t, "--set", "agent.policy_kwargs.foo=1"),
+        3,
+        "policy_kwargs.foo: unknown key for ActorCriticPolicy",
+    ),
+    (
+        "rollout_buffer_kwargs.gamma",
+        lambda t, r: _train(t, "--set", "agent.rollout_buffer_kwargs.gamma=0.5"),
+        3,
+        "rollout_buffer_kwargs.gamma: SB3 sets it itself",
+    ),
+    (
         "tensorboard_log",
         lambda t, r: _train(t, "--set", f"agent.tensorboard_log={_write(t / 'afile', 'x')}/tb"),
         3,

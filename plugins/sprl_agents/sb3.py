@@ -154,6 +154,56 @@ def check_tensorboard_log(value: Any) -> None:
         )
 
 
+# Keyword dicts SB3 passes on to another class: the parameter that chooses the class (None:
+# always the algorithm's "MlpPolicy") and the arguments SB3 itself gives that class.
+_FORWARDED: dict[str, tuple[str | None, set[str]]] = {
+    "policy_kwargs": (None, {"observation_space", "action_space", "lr_schedule"}),
+    "rollout_buffer_kwargs": (
+        "rollout_buffer_class",
+        {"buffer_size", "observation_space", "action_space", "device", "gamma", "gae_lambda"}
+        | {"n_envs"},
+    ),
+    "replay_buffer_kwargs": (
+        "replay_buffer_class",
+        {"buffer_size", "observation_space", "action_space", "device", "n_envs"}
+        | {"optimize_memory_usage"},
+    ),
+}
+
+
+def check_forwarded_kwargs(algo: type[BaseAlgorithm], extra: Mapping[str, Any]) -> None:
+    """ValueError naming a key of ``policy_kwargs`` / ``rollout_buffer_kwargs`` /
+    ``replay_buffer_kwargs`` that the class SB3 builds from them does not take.
+
+    SB3 would raise a TypeError only when the agent is built, after a run folder exists (and
+    ``sprl reproduce --dry-run`` would pass). A custom class (``rollout_buffer_class`` ...) or
+    one taking ``**kwargs`` is left to SB3.
+    """
+    from stable_baselines3.common.buffers import ReplayBuffer, RolloutBuffer
+
+    defaults: dict[str, type] = {
+        "policy_kwargs": algo.policy_aliases["MlpPolicy"],
+        "rollout_buffer_kwargs": RolloutBuffer,
+        "replay_buffer_kwargs": ReplayBuffer,
+    }
+    for name, (chooser, given_by_sb3) in _FORWARDED.items():
+        kwargs = extra.get(name)
+        if not isinstance(kwargs, Mapping) or (chooser and extra.get(chooser) is not None):
+            continue
+        params = inspect.signature(defaults[name].__init__).parameters
+        if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+            continue
+        allowed = sorted(set(params) - given_by_sb3 - {"self"})
+        for key in kwargs:
+            if key not in allowed:
+                why = "SB3 sets it itself" if key in given_by_sb3 else "unknown key"
+                hint = did_you_mean(str(key), allowed, clause=True) or "."
+                raise ValueError(
+                    f"{name}.{key}: {why} for {defaults[name].__name__}{hint} "
+                    f"Allowed: {', '.join(allowed) or 'none'}"
+                )
+
+
 def check_net_arch(net_arch: Any) -> None:
     """A list of positive layer widths, or a dict of such lists (pi / vf / qf)."""
     layers = net_arch.values() if isinstance(net_arch, dict) else [net_arch]
@@ -187,14 +237,15 @@ class SB3Params(PluginParams):
                     "metrics rows and SB3's losses, keyed by env steps"
                 )
             if key not in allowed:
+                hint = did_you_mean(key, allowed, clause=True) or "."
                 raise ValueError(
-                    f"unknown parameter '{key}' of {self.algo.__name__}"
-                    f"{did_you_mean(key, allowed, clause=True)} "
+                    f"unknown parameter '{key}' of {self.algo.__name__}{hint} "
                     f"Allowed: {', '.join(sorted(allowed))}"
                 )
             value = extra[key] = _check_value(self.algo, key, value)
             check_ranges(key, value)
         check_tensorboard_log(extra.get("tensorboard_log"))
+        check_forwarded_kwargs(self.algo, extra)
         build_policy_kwargs(extra.get("policy_kwargs"))  # names must resolve
         return self
 
