@@ -14,6 +14,7 @@ statistically equivalent continuation, not a bit-identical one.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -95,6 +96,11 @@ def _prepare_locked(
                 "was written again from the last checkpoint."
             )
         return run, cfg, None
+    if not os.access(run.path, os.W_OK | os.X_OK):
+        raise ConfigError(
+            f"{run.path} is read-only, so the run cannot continue there. Nothing was changed. "
+            "Copy the run folder somewhere writable and resume the copy."
+        )
     session = Session.build(cfg)
     session.restore(run)
     # All checks passed: now the run directory may change.

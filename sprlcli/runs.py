@@ -178,6 +178,11 @@ class RunDir:
         for the working directory or one of its parents.
         """
         path = Path(path)
+        if path.is_symlink() and not path.exists():
+            raise ConfigError(
+                f"run directory {path} is a symlink to {os.readlink(path)}, which does not "
+                "exist. Create that folder, or choose another --out."
+            )
         if path.exists() and not path.is_dir():
             raise ConfigError(f"run directory {path} exists and is not a directory.")
         if not path.exists() or not any(path.iterdir()):
@@ -216,13 +221,26 @@ class RunDir:
         path = Path(path)
         cls.check_free(path, overwrite)
         made = not path.exists()
-        path.mkdir(parents=True, exist_ok=True)
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # read-only, a file on the way, a dangling symlink
+            raise ConfigError(
+                f"cannot create the run directory {path}: {reason(exc)}. Nothing was "
+                "written; choose another --out."
+            ) from None
         run = cls(path)
         run.fresh, run._made_folder = True, made
         if lock:
             run.lock()
             cls.check_free(path, overwrite)  # again: another process may have got here first
-        return run.reset(cfg, argv)
+        try:
+            return run.reset(cfg, argv)
+        except OSError as exc:
+            if made:
+                shutil.rmtree(path, ignore_errors=True)
+            raise ConfigError(
+                f"cannot write into the run directory {path}: {reason(exc)}. Choose another --out."
+            ) from None
 
     @classmethod
     def recreate(cls, path: Path, cfg: RunConfig, argv: list[str], lock: bool = False) -> RunDir:

@@ -869,6 +869,12 @@ BAD_INPUTS = [
         3,
         "not a JSON object",
     ),
+    (
+        "--out under a file",
+        lambda t, r: [*TINY, "--out", f"{_write(t / 'afile', 'x')}/run"],
+        3,
+        "cannot create the run directory",
+    ),
     ("--out ''", lambda t, r: ["train", "--out", ""], 2, "--out"),
     ("--resume ''", lambda t, r: ["train", "--resume", ""], 2, "--resume"),
     ("evaluate ''", lambda t, r: ["evaluate", ""], 2, "is empty"),
@@ -1168,6 +1174,15 @@ def test_report_of_a_read_only_experiment_prints_and_writes_nothing(
     assert rc == 0, out
     assert "default" in out and "0.5" in out  # the table, rendered to the terminal
     assert ("read-only" in out) == (how == "read-only")
+    assert _tree(tmp_path) == before
+
+
+def test_a_read_only_run_is_not_resumed_and_not_changed(run_copy, tmp_path, capsys, monkeypatch):
+    _unfinish(run_copy)
+    _read_only(monkeypatch, run_copy)
+    before = _tree(tmp_path)
+    rc, err = _main(capsys, monkeypatch, "train", "--resume", str(run_copy), "--iterations", "3")
+    assert rc == 3 and "is read-only" in err and "Traceback" not in err, err
     assert _tree(tmp_path) == before
 
 
