@@ -24,6 +24,7 @@ from sprlcli import ot as sot
 from sprlcli.atomic import AtomicPath
 from sprlcli.cli_types import path
 from sprlcli.errors import ConfigError, UsageError
+from sprlcli.limits import MAX_THREADS
 from sprlcli.particles_io import (
     ParticleSet,
     check_output_path,
@@ -38,10 +39,6 @@ PLOT_FORMATS = (".png", ".pdf", ".svg")
 MAX_PARTICLES = 10**7
 
 W2_MODES = ("plan", "debiased", "none")
-
-
-# More OpenMP threads than this crash inside the runtime (a segfault, not an error).
-MAX_THREADS = 1024
 
 
 def _is_float(token: str) -> bool:

@@ -29,6 +29,7 @@ from sprlcli.errors import (
     TrainingDiverged,
     UsageError,
 )
+from sprlcli.limits import MAX_EVAL_EPISODES
 from sprlcli.output import emit, json_guard
 from sprlcli.reproduce_cmd import report, reproduce
 
@@ -111,8 +112,6 @@ def _plugin_names(kind: str) -> str:
 # Defaults of sprlcli.config.TrainSection, repeated for help texts (cli.py does not import the
 # config module at start-up; tests/test_watching.py checks that the two agree).
 HELP_DEFAULTS = {"seed": 0, "iterations": 200, "eval_every": 5, "checkpoint_every": 1}
-# More evaluation episodes than this hold more results than a laptop has memory for.
-MAX_EVAL_EPISODES = 1_000_000
 
 
 @app.command()

@@ -30,13 +30,16 @@ from pydantic import (
 from sprlcli import registry
 from sprlcli.api import Agent
 from sprlcli.errors import ConfigError, did_you_mean, excerpt, reason
+from sprlcli.limits import (
+    MAX_EVAL_EPISODES,
+    MAX_ITERATIONS,
+    MAX_N_ENVS,
+    MAX_STEPS_PER_ITERATION,
+    MAX_THREADS,
+)
 
 # A config or spec holds a few hundred values; more after expanding YAML aliases is a bomb.
 MAX_YAML_NODES = 100_000
-# Beyond these a value is a typo, and building it would exhaust memory before any error.
-MAX_STEPS_PER_ITERATION = 10**8
-MAX_ITERATIONS = 10**7  # 50x the longest paper run (stump tracks' ~2,000 50-episode iterations)
-MAX_N_ENVS = 2**16
 # Device strings accepted without importing torch (anything else is checked by torch).
 _COMMON_DEVICE = re.compile(r"auto|(cpu|cuda|mps|xpu)(:\d+)?")
 
@@ -116,14 +119,16 @@ class TrainSection(_Strict):
     eval_every: Int = Field(
         default=5, ge=0, description="iterations between evaluations (0: only last)"
     )
-    eval_episodes: Int | None = Field(default=None, ge=1, description="None: the env protocol's")
+    eval_episodes: Int | None = Field(
+        default=None, ge=1, le=MAX_EVAL_EPISODES, description="None: the env protocol's"
+    )
     eval_targets: list[str] = Field(
         default_factory=list,
         description="further named targets of the env each evaluation also reports, as a run "
         "on that target would evaluate it (columns eval_<target>_<metric>)",
     )
     checkpoint_every: Int = Field(default=1, ge=1)
-    threads: Int = Field(default=1, ge=1, description="torch intra-op threads")
+    threads: Int = Field(default=1, ge=1, le=MAX_THREADS, description="torch intra-op threads")
     device: Device = Field(
         default="cpu", description="torch device of the agent: cpu, cuda, cuda:N, auto"
     )

@@ -10,6 +10,7 @@ import typer
 from rich.console import Console
 
 from sprlcli.cli_types import path
+from sprlcli.limits import MAX_VIDEO_EPISODES
 
 err = Console(stderr=True, soft_wrap=True)
 
@@ -33,7 +34,9 @@ def enjoy(
         str | None,
         typer.Option(help="Draw the contexts from this named target. \\[default: the run's]"),
     ] = None,
-    episodes: Annotated[int, typer.Option(min=1, help="Episodes to play.")] = 1,
+    episodes: Annotated[
+        int, typer.Option(min=1, max=MAX_VIDEO_EPISODES, help="Episodes to play.")
+    ] = 1,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the contexts and the env.")] = 0,
     frame_skip: Annotated[
         int,
