@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, PositiveInt
 from scipy.special import logsumexp, softmax
 
 from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
@@ -71,7 +71,7 @@ class ACLParams(PluginParams):
 
     eta: float = Field(0.01, gt=0.0, description="eta: Exp3.S step size of the arm weights")
     eps: float = Field(0.2, ge=0.0, le=1.0, description="epsilon: uniform exploration share")
-    grid: int | list[int] | None = Field(
+    grid: PositiveInt | list[PositiveInt] | None = Field(
         None, description="cells per axis (default: the space's grid, then 50)"
     )
     beta: float = Field(0.0, ge=0.0, description="Exp3.S reward offset beta (Graves: 0)")

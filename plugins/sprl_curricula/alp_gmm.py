@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 from scipy.spatial import cKDTree
 from sklearn.mixture import GaussianMixture
 
@@ -110,6 +110,18 @@ class ALPGMMParams(PluginParams):
     value: EpisodeValue = Field(
         "discounted_return", description="episode value R whose progress is measured"
     )
+
+    @model_validator(mode="after")
+    def _components_fit(self) -> ALPGMMParams:
+        if self.k_min > self.k_max:
+            raise ValueError(f"k_min ({self.k_min}) must not exceed k_max ({self.k_max})")
+        if self.k_min > self.n_rollout:
+            # Each fit sees the n_rollout latest episodes; a mixture needs a point per component.
+            raise ValueError(
+                f"k_min ({self.k_min}) must not exceed n_rollout ({self.n_rollout}), the "
+                "episodes each mixture is fitted to"
+            )
+        return self
 
 
 class ALPGMM(Curriculum[ALPGMMParams]):

@@ -26,7 +26,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, PositiveInt
 from scipy.spatial import cKDTree
 from torch import nn
 
@@ -253,8 +253,10 @@ class GoalGANParams(PluginParams):
     rollouts_per_goal: int = Field(2, ge=1, description="episodes per goal for its label")
     r_min: float = Field(0.25, ge=0.0, le=1.0, description="R_min: lower GOID success rate")
     r_max: float = Field(0.75, ge=0.0, le=1.0, description="R_max: upper GOID success rate")
-    generator_layers: list[int] = Field([256, 256], description="generator hidden sizes")
-    discriminator_layers: list[int] = Field([128, 128], description="discriminator hidden sizes")
+    generator_layers: list[PositiveInt] = Field([256, 256], description="generator hidden sizes")
+    discriminator_layers: list[PositiveInt] = Field(
+        [128, 128], description="discriminator hidden sizes"
+    )
     noise_dim: int | None = Field(None, ge=1, description="size of z (default: context dim)")
     gan_steps: int = Field(250, ge=1, description="GAN training steps per update")
     pretrain_steps: int = Field(500, ge=0, description="GAN steps of the pretraining")

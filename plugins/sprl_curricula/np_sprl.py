@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, PositiveInt
 from scipy.optimize import minimize
 from scipy.special import logsumexp
 
@@ -46,7 +46,7 @@ class NPSPRLParams(PluginParams):
     kl_threshold: float = Field(
         1000.0, description="D_KL-LB: H_LB is enforced while KL(p || mu) > kl_threshold"
     )
-    grid: int | list[int] | None = Field(
+    grid: PositiveInt | list[PositiveInt] | None = Field(
         None, description="cells per axis; None: the env's grid, else 50 (finite supports: as is)"
     )
     estimator: EstimatorParams = Field(default_factory=EstimatorParams)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, PositiveInt
 from torch import nn
 
 from sprlcli.api import Curriculum, CurriculumContext, EpisodeBatch, PluginParams, Snapshot
@@ -103,7 +103,7 @@ class VDSParams(PluginParams):
     n_ep: int = Field(3, ge=1, description="n_ep: epochs over the transitions per update")
     n_batch: int = Field(40, ge=1, description="n_batch: minibatches per epoch")
     n_members: int = Field(5, ge=2, description="Q-networks in the ensemble")
-    hidden: list[int] = Field([128, 128, 128], description="hidden layer sizes (tanh)")
+    hidden: list[PositiveInt] = Field([128, 128, 128], description="hidden layer sizes (tanh)")
     n_candidates: int = Field(1000, ge=1, description="uniform candidate contexts per update")
     buffer_size: int | None = Field(
         None, ge=1, description="transitions kept for training (default: one iteration's)"
