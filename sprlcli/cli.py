@@ -554,7 +554,8 @@ def _render_plugin(d: dict[str, Any]) -> None:
         table.add_column(col, overflow="fold")
     for p in d["parameters"]:
         default = "(required)" if p["required"] else _short(p["default"], 40)
-        table.add_row(p["name"], p["type"], default, p["description"])
+        # Text: a type such as list[int] or a "[default: ...]" would otherwise read as markup.
+        table.add_row(*map(Text, (p["name"], p["type"], default, p["description"])))
     if d["parameters"]:
         out.print(table)
     else:
@@ -571,15 +572,15 @@ def _render_plugin(d: dict[str, Any]) -> None:
         f"{n} in [{lo:g}, {hi:g}]"
         for n, lo, hi in zip(space["names"], space["low"], space["high"], strict=True)
     )
-    out.print(f"contexts: {bounds}")
+    out.print(Text(f"contexts: {bounds}"))
     defaults = ", ".join(f"{k} {_short(v, 40)}" for k, v in d["defaults"].items())
-    out.print(f"defaults: {defaults}")
+    out.print(Text(f"defaults: {defaults}"))
     targets = Table(title="targets (--target NAME)", title_justify="left")
     for col in ("target", "distribution", "parameters"):
         targets.add_column(col, overflow="fold")
     for tname, dist in d["targets"].items():
         attrs = {k: v for k, v in dist.items() if k != "type"}
-        targets.add_row(tname, dist["type"], _short(attrs, 80))
+        targets.add_row(*map(Text, (tname, dist["type"], _short(attrs, 80))))
     out.print(targets)
     paper = Table(
         title="paper defaults (filled into a run's resolved config)", title_justify="left"
@@ -589,7 +590,8 @@ def _render_plugin(d: dict[str, Any]) -> None:
     for kind, key in (("agent", "agent_defaults"), ("curriculum", "curriculum_defaults")):
         for pname, params in d[key].items():
             paper.add_row(
-                f"{kind} {pname}", ", ".join(f"{k}={_short(v, 40)}" for k, v in params.items())
+                Text(f"{kind} {pname}"),
+                Text(", ".join(f"{k}={_short(v, 40)}" for k, v in params.items())),
             )
     out.print(paper)
 

@@ -10,6 +10,7 @@ them with a classmethod ``extra_parameters()`` returning the same dicts.
 from __future__ import annotations
 
 import inspect
+import types
 import typing
 from typing import TYPE_CHECKING, Any, cast
 
@@ -95,10 +96,25 @@ def parameters(model: type[BaseModel], prefix: str = "") -> list[dict[str, Any]]
 
 
 def type_name(ann: Any) -> str:
-    """A readable type: ``int``, ``float | None``, ``Literal['a', 'b']``, ``list[float]``."""
+    """A readable type: ``int``, ``float | None``, ``Literal['a', 'b']``, ``list[float]``.
+
+    Constraints (``Annotated[int, Gt(0)]``, i.e. ``PositiveInt``) show as their base type, as
+    a ``Field(ge=...)`` does; the description says the rest.
+    """
     if ann is None or ann is type(None):
         return "None"
-    if inspect.isclass(ann) and not typing.get_args(ann):
+    origin, args = typing.get_origin(ann), typing.get_args(ann)
+    if origin is typing.Annotated:
+        return type_name(args[0])
+    if origin is typing.Union or origin is types.UnionType:
+        return " | ".join(type_name(a) for a in args)
+    if origin is typing.Literal:
+        return f"Literal[{', '.join(repr(a) for a in args)}]"
+    if origin is not None and args:
+        return (
+            f"{getattr(origin, '__name__', type_name(origin))}[{', '.join(map(type_name, args))}]"
+        )
+    if inspect.isclass(ann):
         return ann.__name__
     return str(ann).replace("typing.", "").replace("NoneType", "None")
 

@@ -256,6 +256,8 @@ def test_plugins_show_parameters_targets_and_paper_defaults(capfd):
     assert cur["uses_target"] is True
     code, out, _ = cli(capfd, "plugins", "show", "vds")
     assert code == 0 and "target: never read" in " ".join(out.split())
+    # Shown as text, not read as rich markup ("[int]" a style tag); constraints as the base type.
+    assert re.search(r"hidden\s*│\s*list\[int\]", out), out
     code, out, _ = cli(capfd, "plugins", "show", "ppo")
     assert "learning_rate" in out and "--set agent.NAME=VALUE" in out
     code, _, err = cli(capfd, "plugins", "show", "wb_sprll")
