@@ -44,6 +44,7 @@ from sprlcli.errors import ConfigError, UsageError, did_you_mean, excerpt
 
 REPRODUCTIONS_ENV = "SPRL_REPRODUCTIONS"
 REQUIRED_PROFILES = ("paper",)
+SPEC_NAME = r"[A-Za-z0-9][A-Za-z0-9_.+-]*"  # "+": `--with` adds a curriculum to a name
 # The paper uses 5 to 20 seeds; more than this is a typo that would plan millions of runs.
 MAX_SEEDS = 10_000
 
@@ -124,9 +125,14 @@ class ProfileSpec(_ProfileBudget):
     (None: the spec's), the seeds, and subsets of its curricula and targets."""
 
     description: str = ""
-    seeds: list[Int] | None = None
-    curricula: list[str] | None = Field(None, description="subset of the spec's curricula")
-    targets: list[str] | None = Field(None, description="subset of the spec's targets")
+    # min_length: an empty subset would read as "all" (None) where it is meant as "none".
+    seeds: list[Int] | None = Field(None, min_length=1)
+    curricula: list[str] | None = Field(
+        None, min_length=1, description="subset of the spec's curricula"
+    )
+    targets: list[str] | None = Field(
+        None, min_length=1, description="subset of the spec's targets"
+    )
     agent_params: dict[str, Any] = Field(default_factory=dict, description="merged into agent")
     curriculum_params: dict[str, dict[str, Any]] = Field(
         default_factory=dict, description="per curriculum, merged into its params"
@@ -220,7 +226,9 @@ class ClaimSpec(_Strict):
             raise ValueError(f"'{v}' is not a metrics.csv column (see evaluation.metric)")
         return v
 
-    targets: list[str] | None = Field(None, description="None: every target of the spec")
+    targets: list[str] | None = Field(
+        None, min_length=1, description="None: every target of the spec"
+    )
     test: ClaimTest | None = None
     alpha: float = Field(0.05, gt=0, lt=1)
 
@@ -273,7 +281,7 @@ class Spec(_Strict):
     targets: list[TargetSpec] = Field(min_length=1)
     agent: AgentSpec
     curricula: dict[str, dict[str, Any]] = Field(min_length=1)
-    seeds: list[Int]
+    seeds: list[Int] = Field(min_length=1)
     train: TrainSpec
     evaluation: EvaluationSpec
     profiles: dict[str, ProfileSpec]
@@ -288,6 +296,17 @@ class Spec(_Strict):
     notes: str = ""
 
     _seeds = field_validator("seeds", mode="before")(_seed_list)
+
+    @field_validator("name")
+    @classmethod
+    def _folder_name(cls, v: str) -> str:
+        # The default experiment folder is experiments/<name>-<profile>.
+        if not re.fullmatch(SPEC_NAME, v):
+            raise ValueError(
+                "a spec's name names its experiment folder (experiments/<name>-<profile>): "
+                "use letters, digits, '_', '.', '+' and '-', starting with a letter or digit"
+            )
+        return v
 
     @field_validator("curricula", mode="before")
     @classmethod

@@ -95,6 +95,28 @@ def test_missing_and_nested_errors_have_paths(tmp_path):
     assert "profiles.smoke.iterationz: unknown key; did you mean 'iterations'?" in msg
 
 
+@pytest.mark.parametrize("name", ["../../evil", "/tmp/abs", ".hidden", "a b", ""])
+def test_a_spec_name_must_be_a_folder_name(tmp_path, name):
+    """The name makes the default experiment folder experiments/<name>-<profile>."""
+    with pytest.raises(ConfigError, match="name: a spec's name names its experiment folder"):
+        load_spec(write(tmp_path, tiny_spec(name=name)))
+
+
+@pytest.mark.parametrize("key", ["curricula", "targets", "seeds"])
+def test_an_empty_profile_subset_is_refused_not_read_as_all(tmp_path, key):
+    data = tiny_spec()
+    data["profiles"]["smoke"][key] = []
+    with pytest.raises(ConfigError, match=rf"profiles.smoke.{key}: List should have at least 1"):
+        load_spec(write(tmp_path, data))
+
+
+def test_an_empty_claim_target_list_is_refused(tmp_path):
+    data = tiny_spec()
+    data["claims"][0]["targets"] = []
+    with pytest.raises(ConfigError, match=r"claims\[0\].targets: List should have at least 1"):
+        load_spec(write(tmp_path, data))
+
+
 def test_train_and_profiles_are_checked_as_a_run_configs_train(tmp_path):
     """A spec's train section is TrainSection's fields (its bounds and validators) minus the
     seed; a spec that names no n_envs runs 8 envs, as specs always have."""
