@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -623,6 +624,10 @@ def render(
 
     if out_path.suffix.lower() != ".png":
         raise ConfigError(f"--out {out_path}: sprl render writes PNG files (use a .png name).")
+    if contexts is not None and context:
+        raise UsageError("give either --contexts or --context, not both.")
+    if context and not all(math.isfinite(x) for x in context):
+        raise ConfigError(f"--context {context}: every number must be finite.")
     check_writable(out_path, "--out", overwrite)
     env_cls = registry.load("envs", env)
     raw: dict[str, Any] = {}

@@ -908,6 +908,24 @@ BAD_INPUTS = [
         3,
         "curriculum.params.hidden[0]",
     ),
+    (
+        "render --context nan",
+        lambda t, r: (
+            ["render", "point_mass", "--out", str(t / "r.png"), *("--context", "nan")]
+            + ["--context", "1"]
+        ),
+        3,
+        "every number must be finite",
+    ),
+    (
+        "render --context and --contexts",
+        lambda t, r: (
+            ["render", "point_mass", "--out", str(t / "r.png"), "--context", "1"]
+            + ["--context", "1", "--contexts", str(_valid_npy(t))]
+        ),
+        2,
+        "not both",
+    ),
     ("--out ''", lambda t, r: ["train", "--out", ""], 2, "--out"),
     ("--resume ''", lambda t, r: ["train", "--resume", ""], 2, "--resume"),
     ("evaluate ''", lambda t, r: ["evaluate", ""], 2, "is empty"),
