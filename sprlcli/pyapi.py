@@ -8,7 +8,6 @@ error is the same :class:`~sprlcli.errors.SprlError` with the same one-paragraph
 
 from __future__ import annotations
 
-import csv
 import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -78,11 +77,7 @@ def load_run(path: str | Path) -> Run:
 
     run = RunDir.open(Path(path))
     cfg = cfgmod.validate(cfgmod.load_yaml(run.config_path), str(run.config_path))
-    metrics = run.path / "metrics.csv"
-    rows: list[dict[str, Any]] = []
-    if metrics.exists():
-        with metrics.open() as fh:
-            rows = [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+    rows = [{k: _number(v) for k, v in row.items()} for row in run.read_metrics()]
     return Run(path=run.path, config=cfg, rows=rows, complete=run.is_complete)
 
 

@@ -82,6 +82,13 @@ def test_api_errors_name_what_and_where(tmp_path):
     with pytest.raises(sprl.SprlError, match="not a sprl run directory"):
         sprl.load_run(tmp_path)
     assert not (tmp_path / "x").exists()
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text("env: {name: point_mass}\n")
+    (run / "meta.json").write_text("{}")
+    (run / "metrics.csv").write_bytes(b"\xff\xfe\x00binary")
+    with pytest.raises(sprl.ConfigError, match="metrics.csv is not a metrics table"):
+        sprl.load_run(run)
 
 
 def test_api_refuses_bad_contexts_spaces_and_settings_with_sprl_errors():
