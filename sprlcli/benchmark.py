@@ -80,7 +80,13 @@ def parse_with(text: str) -> Addition:
     for item in _split_top_level(rest):
         if "=" not in item:
             raise ConfigError(f"--with '{text}': '{item}' is not key=value.")
-        path, value = cfgmod.parse_set(item)
+        try:
+            path, value = cfgmod.parse_set(item)
+        except ConfigError as exc:  # it says "--set ...", a flag this command did not get
+            raise ConfigError(
+                f"--with '{text}': '{item}' is not key=value "
+                f"({exc.message.removeprefix('--set ').rstrip('.')})."
+            ) from None
         cfgmod.apply_set(data, ["curriculum", *path], value)
     return Addition(name, data.get("curriculum", {}).get("params", {}))
 

@@ -347,13 +347,14 @@ def parse_yaml(text: str, where: str) -> Any:
     return data
 
 
-def load_yaml(path: Path) -> dict[str, Any]:
-    """A YAML file holding a mapping; every problem is a ConfigError naming ``path``."""
+def load_yaml(path: Path, what: str = "config file") -> dict[str, Any]:
+    """A YAML file holding a mapping; every problem is a ConfigError naming ``path`` (as
+    ``what`` where it is missing or a folder)."""
     path = Path(path)
     if not path.exists():
-        raise ConfigError(f"config file {path} does not exist.")
+        raise ConfigError(f"{what} {path} does not exist.")
     if path.is_dir():
-        raise ConfigError(f"config file {path} is a directory, not a YAML file.")
+        raise ConfigError(f"{what} {path} is a directory, not a YAML file.")
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:

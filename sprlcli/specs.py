@@ -383,7 +383,7 @@ def check_spec(spec: Spec, file: str) -> None:
 def load_spec(path: Path) -> Spec:
     """Read and validate a spec file; every error names the file and the YAML path."""
     path = Path(path)
-    data = load_yaml(path)
+    data = load_yaml(path, "reproduction spec")
     try:
         spec = Spec.model_validate(data)
     except ValidationError as exc:
@@ -425,15 +425,27 @@ def bundled_specs() -> dict[str, Path]:
 
 
 def find_spec(name_or_file: str) -> Path:
-    """A spec file path, or the bundled spec of that name."""
+    """A spec file path, or the bundled spec of that name (also where the working directory
+    has a folder of that name, e.g. a user's results for it)."""
     p = Path(name_or_file)
-    if p.suffix in (".yaml", ".yml") or p.exists():
+    if (p.suffix in (".yaml", ".yml") or p.exists()) and not p.is_dir():
         if not p.exists():
             raise ConfigError(f"reproduction spec {p} does not exist.")
         return p
     specs = bundled_specs()
     if name_or_file in specs:
         return specs[name_or_file]
+    if p.is_dir():
+        hint = (
+            f" To continue that experiment, give its spec with `--out {p}`; `sprl report {p}` "
+            "tabulates it."
+            if (p / "experiment.json").exists()
+            else ""
+        )
+        raise ConfigError(
+            f"{p} is a folder, not a reproduction spec: give a bundled spec's name or a .yaml "
+            f"file.{hint}"
+        )
     where = ", ".join(str(d) for d in spec_dirs())
     raise ConfigError(
         f"no reproduction spec named '{name_or_file}'.{did_you_mean(name_or_file, specs)} Bundled: "

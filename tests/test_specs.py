@@ -187,6 +187,17 @@ def test_find_spec_by_name_path_and_env_var(tmp_path, monkeypatch):
     assert load_spec(find_spec("mine")).name == "tiny"
 
 
+def test_a_folder_argument_is_not_read_as_a_spec(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "point_mass").mkdir()  # e.g. the user's results: the bundled spec still wins
+    assert find_spec("point_mass").name == "point_mass.yaml"
+    exp = tmp_path / "exp"
+    exp.mkdir()
+    (exp / "experiment.json").write_text("{}")
+    with pytest.raises(ConfigError, match=r"is a folder, not a reproduction spec.*--out"):
+        find_spec(str(exp))
+
+
 def test_spec_folders_are_searched_and_named_once(tmp_path, monkeypatch):
     # The checkout's reproductions/ is also the editable install's package data, and a user may
     # name it (or the working directory's) in SPRL_REPRODUCTIONS again.
