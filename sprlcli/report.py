@@ -308,7 +308,27 @@ def writable(folder: Path) -> bool:
 
     plots = folder / "plots"
     ok = os.access(folder, os.W_OK | os.X_OK)
-    return ok and (not plots.exists() or os.access(plots, os.W_OK | os.X_OK))
+    # A file named plots is not read-only: write_outputs names it (check_outputs).
+    return ok and (not plots.is_dir() or os.access(plots, os.W_OK | os.X_OK))
+
+
+REPORT_FILES = ("report.md", "results.csv", "claims.csv", "report.json")
+
+
+def check_outputs(folder: Path, plots: bool) -> None:
+    """A ConfigError, before anything is written, where a report file is a folder or the
+    plots folder is a file: the report would otherwise fail half-way."""
+    for name in REPORT_FILES:
+        if (folder / name).is_dir():
+            raise ConfigError(
+                f"{folder / name} is a folder; the report writes a file there. Move it aside."
+            )
+    pdir = folder / "plots"
+    if plots and pdir.exists() and not pdir.is_dir():
+        raise ConfigError(
+            f"{pdir} is not a folder; the report draws its figures into {pdir}/. Move it "
+            "aside, or pass --no-plots."
+        )
 
 
 def write_outputs(
@@ -326,6 +346,7 @@ def write_outputs(
     digest = inputs_digest(exp, plots, report.aggregate)
     if not force and _stored_digest(d / "report.json") == digest:
         return []
+    check_outputs(d, plots)
     atomic_write(d / "report.md", render_markdown(report))
     atomic_write(d / "results.csv", render_csv(report))
     atomic_write(d / "claims.csv", render_claims_csv(report))

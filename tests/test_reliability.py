@@ -1258,9 +1258,14 @@ def test_a_report_cut_short_is_written_again_by_the_next(tmp_path, capsys, monke
     metrics = b"iteration,env_steps,eval_discounted_return\n1,512,0.25\n2,1024,0.5\n"
     exp = _experiment(tmp_path, metrics)
     (exp / "report.md").mkdir()
-    rc, _ = _main(capsys, monkeypatch, "report", str(exp), "--no-plots")
-    assert rc != 0 and not (exp / "report.json").exists()
+    rc, err = _main(capsys, monkeypatch, "report", str(exp), "--no-plots")
+    assert rc == 3 and "report.md is a folder" in err and not (exp / "report.json").exists()
     (exp / "report.md").rmdir()
+    (exp / "plots").write_text("not a folder")
+    rc, err = _main(capsys, monkeypatch, "report", str(exp))
+    assert rc == 3 and "plots is not a folder" in err and "read-only" not in err, err
+    assert not (exp / "report.json").exists() and not (exp / "results.csv").exists()
+    (exp / "plots").unlink()
     rc, out = _main(capsys, monkeypatch, "report", str(exp), "--no-plots")
     assert rc == 0 and "no run changed" not in out, out
     assert "0.5" in (exp / "report.md").read_text()
