@@ -12,6 +12,8 @@ from sprlcli.runs import RunDir
 from sprlcli.training import Session
 
 LOAD_HINT = "Evaluate a checkpoint instead with --checkpoint, or train the run again."
+# Where the latest checkpoint is what failed, --checkpoint would load it again.
+CHECKPOINT_HINT = "Train the run again (sprl evaluate reads only the latest checkpoint)."
 
 
 def evaluate_run(
@@ -41,7 +43,7 @@ def evaluate_run(
             session.load_agent(run.final_model, LOAD_HINT, policy_only=True)
             model = "final model"
         elif ckpt is not None:
-            session.load_agent(ckpt / "agent.zip", LOAD_HINT, policy_only=True)
+            session.load_agent(ckpt / "agent.zip", CHECKPOINT_HINT, policy_only=True)
             model = f"checkpoint {ckpt.name}"
         else:
             raise ConfigError(f"{run_dir} has no final model and no checkpoint to evaluate.")
