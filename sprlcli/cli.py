@@ -302,7 +302,9 @@ def train(
         with make_display(err, bar=err.is_terminal and not json_out) as progress:
             session = run_training(cfg, run, on_event=progress.event, session=session)
     except KeyboardInterrupt:
-        done = session.rows[-1]["iteration"] if session.rows else 0
+        # The checkpoint, not the last row: an iteration's row exists before its checkpoint
+        # is written, and checkpoint_every may skip iterations.
+        done = run.iterations_done()
         raise Interrupted(
             f"interrupted; {run.path} keeps its last checkpoint (iteration {done} of "
             f"{cfg.train.iterations}). Continue with `sprl train --resume {run.path}`."

@@ -128,7 +128,7 @@ def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dic
     """
     single_threaded_process()
     from sprlcli import config as cfgmod
-    from sprlcli.errors import Interrupted
+    from sprlcli.errors import ConfigError, Interrupted
     from sprlcli.progress import LineLog, budget_line
     from sprlcli.runs import RunDir, RunState
     from sprlcli.training import Session, train
@@ -149,6 +149,13 @@ def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dic
         path.mkdir(parents=True, exist_ok=True)
         run.lock()
         resumed = run.state() is RunState.RESUME
+        if not resumed and (run.checkpoints / "LATEST").exists():
+            # A LATEST that names nothing usable: as `sprl train --resume`, never silently
+            # retrain from 0 over a run's history.
+            raise ConfigError(
+                f"{run.notes[-1] if run.notes else 'checkpoints/LATEST is broken.'} Nothing "
+                f"was changed. To train the run again from scratch, delete {path}."
+            )
         if not resumed:
             # Nothing worth keeping: start from scratch (this also clears an old log).
             run.reset(cfg, argv)

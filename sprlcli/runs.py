@@ -185,8 +185,8 @@ class RunDir:
             )
         if path.exists() and not path.is_dir():
             raise ConfigError(f"run directory {path} exists and is not a directory.")
-        if not path.exists() or not any(path.iterdir()):
-            return
+        if not path.exists() or not any(path.iterdir()) or _cut_short_creation(path):
+            return  # nothing to keep: a kill while creating a run leaves no checkpoint
         if not is_sprl_folder(path):
             raise ConfigError(
                 f"{path} already exists and is not a sprl run directory (it has no config.yaml "
@@ -643,14 +643,32 @@ class RunDir:
 
 
 def is_sprl_folder(path: Path) -> bool:
-    """A folder sprl made: a run (config.yaml + meta.json) or an experiment (experiment.json)."""
+    """A folder sprl made: a run (config.yaml + meta.json) or an experiment (experiment.json),
+    or one a kill left while a run was being created (:func:`_cut_short_creation`)."""
     path = Path(path)
     run = (path / "config.yaml").is_file() and (path / "meta.json").is_file()
-    return run or (path / "experiment.json").is_file()
+    return run or (path / "experiment.json").is_file() or _cut_short_creation(path)
+
+
+def _cut_short_creation(path: Path) -> bool:
+    """What RunDir._populate leaves when killed mid-write: a temporary of config.yaml or
+    meta.json (names only sprl makes), perhaps beside config.yaml, and nothing else."""
+    names = [p.name for p in path.iterdir()] if path.is_dir() else []
+    temps = re.compile(r"\.(config\.yaml|meta\.json)\..+\.tmp")
+    return any(temps.fullmatch(n) for n in names) and all(
+        n == "config.yaml" or temps.fullmatch(n) for n in names
+    )
 
 
 def _clear(path: Path) -> None:
-    """Remove everything inside ``path``, keeping the folder (and any lock held on it)."""
+    """Remove everything inside ``path``, keeping the folder (and any lock held on it).
+
+    COMPLETE and checkpoints/LATEST go first: a kill part-way must not leave a run that
+    still calls itself complete, or points at a checkpoint, with its other files gone.
+    """
+    for marker in (path / "COMPLETE", path / "checkpoints" / "LATEST"):
+        if marker.is_file() or marker.is_symlink():
+            marker.unlink()
     for child in path.iterdir():
         if child.is_dir() and not child.is_symlink():
             shutil.rmtree(child)

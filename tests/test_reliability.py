@@ -1344,6 +1344,69 @@ training.Session.run_iteration = run_iteration
     assert RunDir(tmp_path / "run").latest_checkpoint().name == "iter_00001"
 
 
+def test_the_interrupt_message_names_the_checkpoint_kept_not_the_last_row(tmp_path):
+    """Iterations 1 to 3 have rows, but with --checkpoint-every 2 only iteration 2 is kept."""
+    setup = """
+from sprlcli import training
+real = training.Session.run_iteration
+def run_iteration(self, *args, **kwargs):
+    if self.iteration == 3:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(5)
+    return real(self, *args, **kwargs)
+training.Session.run_iteration = run_iteration
+"""
+    argv = [*TINY, "--iterations", "4", "--checkpoint-every", "2", "--out", "run"]
+    res = _sprl_interrupted_at(tmp_path, setup, *argv)
+    assert res.returncode == 130, res.stderr
+    assert "keeps its last checkpoint (iteration 2 of 4)" in res.stderr, res.stderr
+    assert RunDir(tmp_path / "run").latest_checkpoint().name == "iter_00002"
+
+
+def test_reproduce_does_not_retrain_a_run_whose_latest_names_no_checkpoint(run_copy):
+    """As `sprl train --resume` refuses it: retraining from 0 would replace the run's history."""
+    from sprlcli.launch import run_one
+
+    _unfinish(run_copy)
+    for ckpt in (run_copy / "checkpoints").glob("iter_*"):
+        shutil.rmtree(ckpt)
+    (run_copy / "checkpoints" / "LATEST").write_text("garbage")
+    metrics = (run_copy / "metrics.csv").read_bytes()
+    cfg = yaml.safe_load((run_copy / "config.yaml").read_text())
+    res = run_one({"run_id": "r", "path": str(run_copy), "config": cfg, "argv": ["sprl"]})
+    assert res["status"] == "failed" and "Nothing was changed" in res["error"], res
+    assert (run_copy / "metrics.csv").read_bytes() == metrics
+
+
+def test_a_kill_while_a_run_folder_is_created_or_replaced_leaves_a_usable_folder(
+    trained, tmp_path, capsys, monkeypatch
+):
+    """A folder holding only a temporary of config.yaml is started again by the same command;
+    an --overwrite cut short no longer says COMPLETE (it goes first)."""
+    from sprlcli import runs
+
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    (fresh / ".config.yaml.k1ll3d.tmp").write_text("half")
+    rc, err = _main(capsys, monkeypatch, *TINY, "--out", str(fresh))
+    assert rc == 0 and (fresh / "COMPLETE").exists(), err
+    assert not (fresh / ".config.yaml.k1ll3d.tmp").exists()
+
+    run = tmp_path / "run"
+    shutil.copytree(trained, run)
+    real_rmtree = shutil.rmtree
+
+    def killed_at_checkpoints(path, *args, **kwargs):
+        if Path(path).name == "checkpoints":
+            raise KeyboardInterrupt  # stands for the SIGKILL: nothing after it runs
+        return real_rmtree(path, *args, **kwargs)
+
+    monkeypatch.setattr(runs.shutil, "rmtree", killed_at_checkpoints)
+    with pytest.raises(KeyboardInterrupt):
+        runs._clear(run)
+    assert not (run / "COMPLETE").exists() and not (run / "checkpoints" / "LATEST").exists()
+
+
 def test_one_reproduce_per_experiment_folder(tmp_path, capsys, monkeypatch):
     import fcntl
 
