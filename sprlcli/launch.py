@@ -542,6 +542,9 @@ def launch_local(
             state.stopping = True
             pool.stop()
             queue.clear()  # never started: neither run nor reported failed
+            # The interrupt may land between fill() and the refresh in drive(): count the
+            # runs that workers hold now, or a just-started run reads as queued.
+            state.running = {w.task.run_id for w in pool.busy() if w.task is not None}
             if on_stopping:
                 on_stopping(state)
             drive()
