@@ -190,10 +190,10 @@ def check_forwarded_kwargs(algo: type[BaseAlgorithm], extra: Mapping[str, Any]) 
         kwargs = extra.get(name)
         if not isinstance(kwargs, Mapping) or (chooser and extra.get(chooser) is not None):
             continue
-        params = inspect.signature(defaults[name].__init__).parameters
+        params = inspect.signature(defaults[name]).parameters  # the constructor's, less self
         if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
             continue
-        allowed = sorted(set(params) - given_by_sb3 - {"self"})
+        allowed = sorted(set(params) - given_by_sb3)
         for key in kwargs:
             if key not in allowed:
                 why = "SB3 sets it itself" if key in given_by_sb3 else "unknown key"
