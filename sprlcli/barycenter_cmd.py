@@ -23,7 +23,7 @@ import typer
 from sprlcli import ot as sot
 from sprlcli.atomic import AtomicPath
 from sprlcli.cli_types import path
-from sprlcli.errors import ConfigError, UsageError
+from sprlcli.errors import ConfigError, OutOfMemory, UsageError
 from sprlcli.limits import MAX_THREADS
 from sprlcli.particles_io import (
     ParticleSet,
@@ -228,6 +228,34 @@ def _render_table(report: dict[str, Any]) -> None:
         console.print(f"plot: {report['plot']}{report.get('plot_note', '')}")
 
 
+# The network simplex holds dense n x m float64 costs and plan, and a copy or two of them.
+EXACT_BYTES_PER_PAIR = 32
+
+
+def available_memory() -> int | None:
+    """Bytes the kernel says a new allocation can get (Linux ``MemAvailable``); None elsewhere."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_exact_fits(n: int, m: int) -> None:
+    """OutOfMemory before computing when ``--backend exact`` on n x m pairs cannot fit: POT's
+    solver would otherwise swap the machine for minutes, deaf to SIGTERM inside its C loop."""
+    need, have = EXACT_BYTES_PER_PAIR * n * m, available_memory()
+    if have is not None and need > have:
+        raise OutOfMemory(
+            f"--backend exact on {n:,} x {m:,} particle pairs needs about {need / 2**30:.1f} GiB "
+            f"for its dense cost and plan matrices; this machine has {have / 2**30:.1f} GiB "
+            "available. Use --backend sinkhorn (or auto), or fewer particles (--n)."
+        )
+
+
 def barycenter(
     inputs: Annotated[
         list[Path],
@@ -316,6 +344,8 @@ def barycenter(
     check_output_path(out, overwrite=overwrite, weights=out_has_weights)
     if plot is not None:
         check_output_path_plot(plot, overwrite)
+    if backend == "exact":
+        check_exact_fits(n or len(sets[ref].particles), max(len(s.particles) for s in sets))
 
     # Idle OpenMP threads sleep rather than spin (read when torch / KeOps load their
     # runtimes, so before either is imported); see sprlcli.ot.set_threads.

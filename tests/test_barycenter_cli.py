@@ -253,6 +253,22 @@ def test_overwrite_replaces_an_existing_output(two_sets, tmp_path):
     assert np.load(out).shape == (400, 1)
 
 
+def test_exact_ot_that_cannot_fit_in_memory_is_refused_before_computing(
+    two_sets, tmp_path, monkeypatch
+):
+    from sprlcli import barycenter_cmd
+
+    a, b = two_sets  # 400 x 400 pairs: about 5 MB for the exact solver's matrices
+    here = barycenter_cmd.available_memory()
+    assert here is None or here > 2**20  # Linux: MemAvailable, in bytes
+    monkeypatch.setattr(barycenter_cmd, "available_memory", lambda: 1_000_000)
+    res = run(a, b, "--out", tmp_path / "o.npy", "--backend", "exact")
+    assert res.exit_code == 1 and "needs about" in res.output and "--backend sinkhorn" in res.output
+    assert not (tmp_path / "o.npy").exists()
+    monkeypatch.setattr(barycenter_cmd, "available_memory", lambda: 10**8)
+    assert run(a, b, "--out", tmp_path / "o.npy", "--backend", "exact").exit_code == 0
+
+
 def test_usage_errors_exit_2(two_sets, tmp_path):
     a, _ = two_sets
     assert run(a, "--out", tmp_path / "o.npy").exit_code == 2
