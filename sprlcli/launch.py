@@ -149,7 +149,7 @@ def run_one(task: dict[str, Any], stop: Callable[[], bool] | None = None) -> dic
         path.mkdir(parents=True, exist_ok=True)
         run.lock()
         resumed = run.state() is RunState.RESUME
-        if not resumed and (run.checkpoints / "LATEST").exists():
+        if not resumed and run.latest_pointer.exists():
             # A LATEST that names nothing usable: as `sprl train --resume`, never silently
             # retrain from 0 over a run's history.
             raise ConfigError(

@@ -72,7 +72,7 @@ def _prepare_locked(
         data["train"]["iterations"] = iterations
         cfg = cfgmod.validate(data, "--iterations")
     ckpt = run.latest_checkpoint()
-    if ckpt is None and (run.checkpoints / "LATEST").exists():
+    if ckpt is None and run.latest_pointer.exists():
         # A LATEST that names nothing usable: retraining from 0 would silently drop the run.
         raise ConfigError(
             f"{run.notes[-1] if run.notes else 'checkpoints/LATEST is broken.'} Nothing was "

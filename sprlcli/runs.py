@@ -258,7 +258,14 @@ class RunDir:
         return run.reset(cfg, argv)
 
     def reset(self, cfg: RunConfig, argv: list[str]) -> RunDir:
-        """Empty the folder (keeping it, and a lock held on it) and start the run anew."""
+        """Empty the folder (keeping it, and a lock held on it) and start the run anew.
+
+        COMPLETE and LATEST go first: a kill part-way must not leave a run that still calls
+        itself complete, or points at a checkpoint, with its other files gone.
+        """
+        for marker in (self.complete_marker, self.latest_pointer):
+            if marker.is_file() or marker.is_symlink():
+                marker.unlink()
         _clear(self.path)
         return self._populate(cfg, argv)
 
@@ -361,6 +368,11 @@ class RunDir:
     @property
     def checkpoints(self) -> Path:
         return self.path / "checkpoints"
+
+    @property
+    def latest_pointer(self) -> Path:
+        """checkpoints/LATEST: the name of the checkpoint a resume continues from."""
+        return self.checkpoints / "LATEST"
 
     @property
     def agent_store(self) -> Path:
@@ -540,7 +552,7 @@ class RunDir:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        atomic_write(self.checkpoints / "LATEST", name, durable=False)
+        atomic_write(self.latest_pointer, name, durable=False)
         for old in self._checkpoint_dirs()[:-KEEP_CHECKPOINTS]:
             shutil.rmtree(old, ignore_errors=True)
         self.remove_temporaries()
@@ -575,7 +587,7 @@ class RunDir:
 
     def _latest_pointer(self) -> tuple[Path | None, str | None]:
         """LATEST's checkpoint, or (None, what is wrong with it); (None, None) without LATEST."""
-        pointer = self.checkpoints / "LATEST"
+        pointer = self.latest_pointer
         if not pointer.exists():
             return None, None
         try:
@@ -661,14 +673,7 @@ def _cut_short_creation(path: Path) -> bool:
 
 
 def _clear(path: Path) -> None:
-    """Remove everything inside ``path``, keeping the folder (and any lock held on it).
-
-    COMPLETE and checkpoints/LATEST go first: a kill part-way must not leave a run that
-    still calls itself complete, or points at a checkpoint, with its other files gone.
-    """
-    for marker in (path / "COMPLETE", path / "checkpoints" / "LATEST"):
-        if marker.is_file() or marker.is_symlink():
-            marker.unlink()
+    """Remove everything inside ``path``, keeping the folder (and any lock held on it)."""
     for child in path.iterdir():
         if child.is_dir() and not child.is_symlink():
             shutil.rmtree(child)

@@ -1403,7 +1403,7 @@ def test_a_kill_while_a_run_folder_is_created_or_replaced_leaves_a_usable_folder
 
     monkeypatch.setattr(runs.shutil, "rmtree", killed_at_checkpoints)
     with pytest.raises(KeyboardInterrupt):
-        runs._clear(run)
+        RunDir(run).reset(_tiny_cfg(), ["test"])  # what --overwrite does to the folder
     assert not (run / "COMPLETE").exists() and not (run / "checkpoints" / "LATEST").exists()
 
 
