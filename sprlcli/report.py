@@ -127,6 +127,9 @@ class Report:
     claims_enforced: bool
     aggregate: str
     rows: list[Row] = field(default_factory=list)
+    # Runs experiment.json lists whose target or curriculum the spec copy no longer has (an
+    # edited spec, run again into the same folder): not in the rows nor in the counts above.
+    unreported: list[str] = field(default_factory=list)
     iqm_all: list[CurriculumIqm] = field(default_factory=list)
     claims: list[ClaimResult] = field(default_factory=list)
 
@@ -154,13 +157,16 @@ def build_report(exp: Experiment, aggregate: str = "mean") -> Report:
     spec = exp.spec
     ev = spec.evaluation
     metrics = [ev.metric, *ev.extra_metrics]
-    targets = [t.name for t in spec.targets if any(r.target == t.name for r in exp.runs)]
-    curricula = [c for c in spec.curricula if any(r.curriculum == c for r in exp.runs)]
+    known = ({t.name for t in spec.targets}, set(spec.curricula))
+    reported = [r for r in exp.runs if r.target in known[0] and r.curriculum in known[1]]
+    unreported = [r.run_id for r in exp.runs if r not in reported]
+    targets = [t.name for t in spec.targets if any(r.target == t.name for r in reported)]
+    curricula = [c for c in spec.curricula if any(r.curriculum == c for r in reported)]
     finals: dict[tuple[str, str, str], list[float]] = {}
     rows = []
     for t in targets:
         for c in curricula:
-            runs = [r for r in exp.runs if r.target == t and r.curriculum == c]
+            runs = [r for r in reported if r.target == t and r.curriculum == c]
             if not runs:
                 continue
             summaries = {}
@@ -202,14 +208,15 @@ def build_report(exp: Experiment, aggregate: str = "mean") -> Report:
         profile=exp.profile,
         metric=ev.metric,
         final=f"mean of the last (up to) {ev.final_last} evaluations of each run",
-        runs=len(exp.runs),
-        runs_complete=sum(r.complete for r in exp.runs),
-        complete=all(r.complete for r in exp.runs),
+        runs=len(reported),
+        runs_complete=sum(r.complete for r in reported),
+        complete=all(r.complete for r in reported),
         claims_enforced=exp.enforce_claims,
         aggregate=aggregate,
         rows=rows,
         iqm_all=iqm_all,
         claims=claims,
+        unreported=unreported,
     )
 
 

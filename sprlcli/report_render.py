@@ -159,6 +159,19 @@ def render_tables(report: Report, console: Console) -> None:
             f"claims are shown but not enforced in profile '{report.profile}' "
             "(its budget is too small for them)."
         )
+    if report.unreported:
+        console.print(unreported_note(report))
+
+
+def unreported_note(report: Report) -> str:
+    """Why runs the folder lists are missing from the tables, naming them."""
+    runs = report.unreported
+    shown = ", ".join(runs[:3]) + (f" and {len(runs) - 3} more" if len(runs) > 3 else "")
+    return (
+        f"{len(runs)} run(s) of this folder are not reported ({shown}): their target or "
+        "curriculum is not in its spec.yaml, which the last `sprl reproduce` into the folder "
+        "wrote. Reproduce with a spec that has them to report them again."
+    )
 
 
 def render_markdown(report: Report) -> str:
@@ -206,6 +219,8 @@ def render_markdown(report: Report) -> str:
             iq = _fmt_iqm(a.iqm, a.ci_low, a.ci_high)
             lines.append(f"| {a.curriculum} | {a.targets} | {iq} |")
         lines.append("")
+    if report.unreported:
+        lines += [unreported_note(report), ""]
     return "\n".join(lines)
 
 

@@ -1272,6 +1272,32 @@ def test_a_report_cut_short_is_written_again_by_the_next(tmp_path, capsys, monke
     assert "inputs_digest" in json.loads((exp / "report.json").read_text())
 
 
+def test_runs_of_a_curriculum_the_spec_copy_lost_are_named_not_counted(
+    tmp_path, capsys, monkeypatch
+):
+    """experiment.json keeps every run an earlier command made; after the spec was edited
+    (curriculum 'old' removed) the report says which runs it leaves out, and their state no
+    longer decides whether the experiment is complete."""
+    metrics = b"iteration,env_steps,eval_discounted_return\n1,512,0.25\n2,1024,0.5\n"
+    exp = _experiment(tmp_path, metrics)
+    (exp / "runs" / "mu1" / "default" / "seed0" / "COMPLETE").write_text("done")
+    record = json.loads((exp / "experiment.json").read_text())
+    old = {"run_id": "mu1/old/seed0", "target": "mu1", "curriculum": "old", "seed": 0}
+    record["runs"].append({**old, "path": "runs/mu1/old/seed0"})
+    (exp / "runs" / "mu1" / "old" / "seed0").mkdir(parents=True)
+    (exp / "runs" / "mu1" / "old" / "seed0" / "metrics.csv").write_bytes(metrics)
+    (exp / "experiment.json").write_text(json.dumps(record))
+    rc, out = _main(capsys, monkeypatch, "report", str(exp), "--no-plots")
+    assert rc == 0, out
+    assert "1 run(s) of this folder are not reported (mu1/old/seed0)" in " ".join(out.split())
+    assert "runs complete" not in out  # the one reported run is complete
+    report = json.loads((exp / "report.json").read_text())
+    assert report["unreported"] == ["mu1/old/seed0"]
+    assert (report["runs"], report["runs_complete"], report["complete"]) == (1, 1, True)
+    assert [r["curriculum"] for r in report["rows"]] == ["default"]
+    assert "not reported (mu1/old/seed0)" in (exp / "report.md").read_text()
+
+
 def _sprl_interrupted_at(tmp_path: Path, setup: str, *argv: str) -> subprocess.CompletedProcess:
     """Run ``sprl ARGV`` in a fresh interpreter whose ``setup`` sends it SIGINT at one point.
 
