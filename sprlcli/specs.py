@@ -40,7 +40,7 @@ from sprlcli.config import (
     load_yaml,
     train_fields,
 )
-from sprlcli.errors import ConfigError, UsageError, did_you_mean, excerpt
+from sprlcli.errors import ConfigError, did_you_mean, excerpt
 
 REPRODUCTIONS_ENV = "SPRL_REPRODUCTIONS"
 REQUIRED_PROFILES = ("paper",)
@@ -483,7 +483,8 @@ def parse_seeds(text: str) -> list[int]:
         part = part.strip()
         if not part:
             continue
-        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        # [0-9], not \d: int() would read "٣" (an Arabic-Indic digit) as seed 3.
+        m = re.fullmatch(r"([0-9]+)(?:-([0-9]+))?", part)
         if not m:
             raise ConfigError(
                 f"--seeds {excerpt(text)}: {excerpt(part)} is not a seed or a range (use e.g. "
@@ -512,8 +513,8 @@ def _too_many_seeds(text: str) -> ConfigError:
 
 def parse_only(text: str, spec: Spec, profile: str) -> list[str]:
     names = [n.strip() for n in text.split(",") if n.strip()]
-    if not names:
-        raise UsageError(
+    if not names:  # a bad value, as --seeds '' is (exit 3)
+        raise ConfigError(
             f"--only {excerpt(text)} names no curriculum; give one or more, comma separated "
             f"(e.g. --only {next(iter(spec.curricula), 'wb_sprl')})."
         )

@@ -1026,9 +1026,15 @@ BAD_INPUTS = [
         3,
         "--seeds",
     ),
-    ("--only ,", lambda t, r: ["reproduce", _spec(t), "--only", ",", "--dry-run"], 2, "--only"),
+    ("--only ,", lambda t, r: ["reproduce", _spec(t), "--only", ",", "--dry-run"], 3, "--only"),
     # An unset shell variable: "" must not mean "every curriculum / seed".
-    ("--only ''", lambda t, r: ["reproduce", _spec(t), "--only", "", "--dry-run"], 2, "--only"),
+    ("--only ''", lambda t, r: ["reproduce", _spec(t), "--only", "", "--dry-run"], 3, "--only"),
+    (
+        "--seeds with a non-ASCII digit",
+        lambda t, r: ["reproduce", _spec(t), "--seeds", "\u0663", "--dry-run"],
+        3,
+        "is not a seed or a range",
+    ),
     (
         "--seeds ''",
         lambda t, r: ["reproduce", _spec(t), "--seeds", "", "--dry-run"],

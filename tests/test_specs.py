@@ -243,7 +243,7 @@ def test_seed_and_only_filters(tmp_path):
     spec = load_spec(write(tmp_path, tiny_spec()))
     assert parse_seeds("0-2") == [0, 1, 2]
     assert parse_seeds("0,3,5-6") == [0, 3, 5, 6]
-    for bad in ("a", "3-1", ","):
+    for bad in ("a", "3-1", ",", "\u0663", "0-\u0663"):
         with pytest.raises(ConfigError):
             parse_seeds(bad)
     runs = expand(spec, "paper", seeds=[4, 5], only=parse_only("random", spec, "paper"))
