@@ -298,7 +298,8 @@ class RunDir:
     def open(cls, path: Path) -> RunDir:
         run = cls(Path(path))
         if not run.config_path.is_file():
-            raise ConfigError(f"{path} is not a sprl run directory (no config.yaml).")
+            why = "its config.yaml is not a file" if run.config_path.exists() else "no config.yaml"
+            raise ConfigError(f"{path} is not a sprl run directory ({why}).")
         return run
 
     def read_config(self) -> RunConfig:
