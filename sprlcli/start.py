@@ -16,6 +16,7 @@ from typing import Any
 
 from sprlcli import config as cfgmod
 from sprlcli.config import RunConfig
+from sprlcli.errors import ConfigError
 from sprlcli.runs import RunDir
 
 
@@ -44,6 +45,12 @@ def resolve_config(
     the plugins. Errors name the file, or ``where`` when the config is not one."""
     if isinstance(config, (str, Path)):
         file_data, where = cfgmod.load_yaml(Path(config)), str(config)
+        if not file_data:  # most often the wrong file, or one cut short: not "the defaults"
+            raise ConfigError(
+                f"config file {config} sets nothing (it is empty or holds only comments); "
+                "give a config with at least one section (env, agent, curriculum, train), or "
+                "leave out --config to train with the defaults."
+            )
     else:
         file_data = dict(config or {})
     raw = cfgmod.build_raw(file_data, dict(flags), list(sets), where)

@@ -797,6 +797,11 @@ def _spec(tmp: Path) -> str:
 
 
 # (id, argv(tmp, run copy), exit code, what the message must name)
+def _config_yaml_folder(tmp: Path) -> Path:
+    (tmp / "odd" / "config.yaml").mkdir(parents=True)
+    return tmp / "odd"
+
+
 BAD_INPUTS = [
     ("n_epochs=0", lambda t, r: _train(t, "--set", "agent.n_epochs=0"), 3, "n_epochs"),
     ("lr=inf", lambda t, r: _train(t, "--set", "agent.learning_rate=inf"), 3, "learning_rate"),
@@ -930,10 +935,22 @@ BAD_INPUTS = [
     ("--resume ''", lambda t, r: ["train", "--resume", ""], 2, "--resume"),
     ("evaluate ''", lambda t, r: ["evaluate", ""], 2, "is empty"),
     (
+        "evaluate a folder whose config.yaml is a folder",
+        lambda t, r: ["evaluate", str(_config_yaml_folder(t))],
+        3,
+        "its config.yaml is not a file",
+    ),
+    (
         "n_envs=1e9",
         lambda t, r: [*_train(t), "--steps-per-iteration", str(10**9), "--n-envs", str(10**9)],
         3,
         "train.n_envs",
+    ),
+    (
+        "config file empty",
+        lambda t, r: _train(t, "--config", str(_write(t / "c.yaml", "# nothing yet\n"))),
+        3,
+        "sets nothing",
     ),
     (
         "config not utf-8",
