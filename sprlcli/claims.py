@@ -3,7 +3,8 @@
 Pure functions of numbers (no files): :mod:`sprlcli.report` applies them to an experiment.
 
 Per run, the final value of a metric is the mean of its last K evaluations (``evaluation.
-final_last`` in the spec). Per target and curriculum: mean +- standard error over seeds.
+final_last`` in the spec), over those where the metric is defined (not NaN). Per target and
+curriculum: mean +- standard error over seeds.
 Claims are checked over seeds with the test the spec names (stated in every output):
 
 * ``welch``: Welch's t-test, ``scipy.stats.ttest_ind(a, b, equal_var=False,
@@ -58,7 +59,12 @@ class ClaimCheck(TypedDict):
 
 
 def final_value(rows: list[dict[str, str]], metric: str, last: int) -> float | None:
-    """Mean of the last ``last`` evaluations of ``metric`` (None: never evaluated)."""
+    """Mean of the last ``last`` evaluations of ``metric`` that have a value (None: never
+    evaluated; NaN: none of them has one).
+
+    A NaN evaluation is one where the metric is undefined, e.g. ``eval_success_length`` of an
+    evaluation without a successful episode: it is left out of the mean rather than making
+    the run's final value NaN, which would drop the seed from its row and its claims."""
     vals = []
     for row in rows:
         raw = row.get(metric, "")
@@ -72,7 +78,8 @@ def final_value(rows: list[dict[str, str]], metric: str, last: int) -> float | N
                 ) from None
     if not vals:
         return None
-    return float(np.mean(vals[-last:]))
+    defined = [v for v in vals[-last:] if not math.isnan(v)]
+    return float(np.mean(defined)) if defined else float("nan")
 
 
 def mean_sem(values: list[float]) -> tuple[float, float]:

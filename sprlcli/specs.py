@@ -163,7 +163,9 @@ METRIC_COLUMN = (
 class EvaluationSpec(_Strict):
     metric: str = Field(description="metrics.csv column compared (e.g. eval_discounted_return)")
     final_last: Int = Field(
-        3, ge=1, description="final value = mean over the last K evaluations of a run"
+        3,
+        ge=1,
+        description="final value = mean over the last K evaluations of a run (NaN ones left out)",
     )
     extra_metrics: list[str] = Field(
         default_factory=list, description="further columns shown in the report"

@@ -130,6 +130,11 @@ def test_final_value_mean_sem_and_iteration_pick():
     assert final_value(rows, "eval_x", 2) == 4.0
     assert final_value(rows, "eval_x", 10) == 3.0
     assert final_value(rows, "eval_y", 1) is None
+    # An evaluation where the metric is undefined (NaN: no successful episode for a success
+    # length) is left out of the last K, not propagated; none defined gives NaN, not None.
+    rows += [{"eval_x": "nan"}, {"eval_x": "7"}]
+    assert final_value(rows, "eval_x", 3) == 6.0
+    assert np.isnan(final_value([{"eval_x": "nan"}, {"eval_x": "nan"}], "eval_x", 2))
     m, s = mean_sem([1.0, 2.0, 3.0])
     assert m == 2.0 and s == pytest.approx(1.0 / np.sqrt(3))
     assert np.isnan(mean_sem([1.0])[1])
