@@ -32,6 +32,7 @@ _EXPORTS = {
     "ConfigError": "sprlcli.errors",
     "PluginError": "sprlcli.errors",
     "OutOfMemory": "sprlcli.errors",
+    "TrainingDiverged": "sprlcli.errors",
 }
 
 __all__ = [
@@ -51,13 +52,14 @@ __all__ = [
     "ConfigError",
     "PluginError",
     "OutOfMemory",
+    "TrainingDiverged",
 ]
 assert set(__all__[1:]) == set(_EXPORTS)
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time __getattr__ imports on demand
     from sprlcli.api import EpisodeBatch, EpisodeRecord
     from sprlcli.contexts import ContextSpace, Gaussian, Uniform
-    from sprlcli.errors import ConfigError, OutOfMemory, PluginError, SprlError
+    from sprlcli.errors import ConfigError, OutOfMemory, PluginError, SprlError, TrainingDiverged
     from sprlcli.pyapi import Run, load_run, make_curriculum, make_env, train
     from sprlcli.wrapper import CurriculumWrapper
 

@@ -9,6 +9,7 @@ error is the same :class:`~sprlcli.errors.SprlError` with the same one-paragraph
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +23,7 @@ from sprlcli import registry
 from sprlcli.api import CurriculumContext, EnvPlugin
 from sprlcli.config import RunConfig, TrainSection
 from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform
-from sprlcli.errors import ConfigError, PluginError, did_you_mean, excerpt
+from sprlcli.errors import ConfigError, PluginError, did_you_mean, excerpt, reason
 
 # --------------------------------------------------------------------------- runs
 
@@ -46,11 +47,28 @@ class Run:
         return self.rows[-1] if self.rows else {}
 
     def updates(self) -> list[dict[str, Any]]:
-        """What decided each curriculum update (``updates.jsonl``)."""
+        """What decided each curriculum update (``updates.jsonl``); a ConfigError naming the
+        file and line if it cannot be read."""
         path = self.path / "updates.jsonl"
         if not path.exists():
             return []
-        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        hint = "sprl writes it from the run's checkpoint, so `sprl train --resume` rewrites it."
+        try:
+            lines = path.read_text(encoding="utf-8").splitlines()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{path} cannot be read ({reason(exc)}); {hint}") from None
+        out = []
+        for i, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                entry = json.loads(line)
+            except ValueError as exc:
+                raise ConfigError(f"{path}, line {i}, is not JSON ({exc}); {hint}") from None
+            if not isinstance(entry, dict):
+                raise ConfigError(f"{path}, line {i}, is not a JSON object; {hint}")
+            out.append(entry)
+        return out
 
 
 def _number(text: str) -> Any:
@@ -75,10 +93,17 @@ def load_run(path: str | Path) -> Run:
     reproduction); a ConfigError if it is not one."""
     from sprlcli.runs import RunDir
 
-    run = RunDir.open(Path(path))
-    cfg = cfgmod.validate(cfgmod.load_yaml(run.config_path), str(run.config_path))
+    run = RunDir.open(_as_path(path, "sprl.load_run(path=...)"))
+    cfg = run.read_config()  # the checks sprl evaluate and --resume make (empty, cut short)
     rows = [{k: _number(v) for k, v in row.items()} for row in run.read_metrics()]
     return Run(path=run.path, config=cfg, rows=rows, complete=run.is_complete)
+
+
+def _as_path(value: Any, where: str) -> Path:
+    """A str or os.PathLike argument as a Path, ``~`` expanded; a ConfigError otherwise."""
+    if isinstance(value, (str, os.PathLike)) and str(value).strip():
+        return Path(value).expanduser()
+    raise ConfigError(f"{where} takes a path (a non-empty str or os.PathLike), not {value!r}.")
 
 
 # --------------------------------------------------------------------------- training
@@ -118,7 +143,7 @@ def train(
     *,
     agent: str | None = None,
     config: str | Path | Mapping[str, Any] | None = None,
-    set: Sequence[str] = (),  # noqa: A002 - the CLI's --set, by the same name
+    set: Sequence[str] | str = (),  # noqa: A002 - the CLI's --set, by the same name
     overwrite: bool = False,
     on_event: Callable[[str, dict[str, Any]], None] | None = None,
     **overrides: Any,
@@ -139,13 +164,31 @@ def train(
     from sprlcli.start import resolve_config, run_flags, start_run
     from sprlcli.training import train as run_training
 
+    if on_event is not None and not callable(on_event):
+        raise ConfigError(
+            f"sprl.train(on_event=...) takes a function (kind, data), not {on_event!r}."
+        )
+    if config is not None and not isinstance(config, (Mapping, str, os.PathLike)):
+        raise ConfigError(
+            f"sprl.train(config=...) takes a YAML file's path or a mapping, not {config!r}."
+        )
+    if isinstance(config, (str, os.PathLike)):
+        config = _as_path(config, "sprl.train(config=...)")
+    sets = [set] if isinstance(set, str) else list(set or ())  # one item, as --set takes it
+    bad = next((item for item in sets if not isinstance(item, str)), None)
+    if bad is not None:
+        raise ConfigError(
+            f"sprl.train(set=...) takes strings PATH=VALUE (e.g. 'agent.learning_rate=1e-4'), "
+            f"not {bad!r}."
+        )
+    out_path = _as_path(out, "sprl.train(out=...)") if out is not None else None
     flags = {
         **run_flags(env, target, agent, curriculum, seed=seed, iterations=iterations),
         **_overrides_to_flags(overrides),
     }
-    cfg = resolve_config(config, flags, set, "sprl.train()")
+    cfg = resolve_config(config, flags, sets, "sprl.train()")
     argv = ["sprl.train", *(f"{k}={v!r}" for k, v in flags.items() if v is not None)]
-    run, session = start_run(cfg, Path(out) if out is not None else None, overwrite, argv)
+    run, session = start_run(cfg, out_path, overwrite, argv)
     try:
         run_training(cfg, run, on_event=on_event, session=session)
     finally:

@@ -521,12 +521,19 @@ class RunDir:
             return []
         try:
             with path.open(encoding="utf-8", newline="") as fh:
-                return list(csv.DictReader(fh))
-        except (UnicodeDecodeError, csv.Error) as exc:
-            raise ConfigError(
-                f"{path} is not a metrics table ({type(exc).__name__}: {reason(exc)}); "
-                "sprl writes it from the run's checkpoint, so `sprl train --resume` rewrites it."
-            ) from None
+                rows = list(csv.DictReader(fh))
+        except (UnicodeDecodeError, csv.Error, OSError) as exc:  # OSError: e.g. a folder
+            why = f"{type(exc).__name__}: {reason(exc)}"
+        else:
+            # DictReader keeps the cells past the header as a list under the key None.
+            long = next((i for i, row in enumerate(rows) if None in row), None)
+            if long is None:
+                return rows
+            why = f"line {long + 2} has more cells than the header"
+        raise ConfigError(
+            f"{path} is not a metrics table ({why}); sprl writes it from the run's "
+            "checkpoint, so `sprl train --resume` rewrites it."
+        )
 
     def write_updates(self, updates: Iterable[dict[str, Any]]) -> None:
         lines = self._update_lines.lines(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -82,13 +83,79 @@ def test_api_errors_name_what_and_where(tmp_path):
     with pytest.raises(sprl.SprlError, match="not a sprl run directory"):
         sprl.load_run(tmp_path)
     assert not (tmp_path / "x").exists()
-    run = tmp_path / "run"
-    run.mkdir()
-    (run / "config.yaml").write_text("env: {name: point_mass}\n")
-    (run / "meta.json").write_text("{}")
-    (run / "metrics.csv").write_bytes(b"\xff\xfe\x00binary")
-    with pytest.raises(sprl.ConfigError, match="metrics.csv is not a metrics table"):
+
+
+TINY = dict(iterations=2, steps_per_iteration=512, n_envs=4, eval_episodes=4, n_offset=0)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> Path:
+    return sprl.train(**TINY, out=tmp_path_factory.mktemp("api") / "run").path
+
+
+def _damaged(run: Path, tmp: Path, name: str, content: bytes | None) -> Path:
+    """A copy of ``run`` whose file ``name`` holds ``content`` (None: is a folder)."""
+    copy = tmp / "copy"
+    shutil.copytree(run, copy)
+    target = copy / name
+    target.unlink(missing_ok=True)
+    if content is None:
+        target.mkdir()
+    else:
+        target.write_bytes(content)
+    return copy
+
+
+@pytest.mark.parametrize(
+    "name, content, match",
+    [
+        ("metrics.csv", b"\xff\xfe\x00binary", "metrics.csv is not a metrics table"),
+        ("metrics.csv", None, "metrics.csv is not a metrics table"),
+        ("config.yaml", b"", "config.yaml is empty"),
+        ("config.yaml", b"env: {name: point_mass}\n", "does not set"),
+    ],
+)
+def test_load_run_refuses_what_evaluate_and_resume_refuse(tiny_run, tmp_path, name, content, match):
+    with pytest.raises(sprl.ConfigError, match=match):
+        sprl.load_run(_damaged(tiny_run, tmp_path, name, content))
+
+
+def test_load_run_names_bad_rows_and_update_lines(tiny_run, tmp_path):
+    run = _damaged(tiny_run, tmp_path, "updates.jsonl", b'{"accepted": true}\n{not json\n')
+    with open(run / "metrics.csv", "a") as fh:
+        fh.write("3,4,5," + ",".join(["9"] * 80) + "\n")
+    with pytest.raises(sprl.ConfigError, match="line 4 has more cells than the header"):
         sprl.load_run(run)
+    (run / "metrics.csv").write_bytes((tiny_run / "metrics.csv").read_bytes())
+    loaded = sprl.load_run(run)
+    assert loaded.final["iteration"] == 2
+    with pytest.raises(sprl.ConfigError, match=r"updates.jsonl, line 2, is not JSON"):
+        loaded.updates()
+    with pytest.raises(sprl.ConfigError, match="takes a path"):
+        sprl.load_run(None)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"on_event": 5}, "on_event=...\\) takes a function"),
+        ({"config": [1, 2]}, "config=...\\) takes a YAML file's path or a mapping"),
+        ({"set": [3]}, "takes strings PATH=VALUE"),
+        ({"out": ""}, "out=...\\) takes a path"),
+        ({"out": 5}, "out=...\\) takes a path"),
+    ],
+)
+def test_train_refuses_bad_arguments_before_making_a_folder(kwargs, match, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(sprl.ConfigError, match=match):
+        sprl.train(**TINY, **{"out": tmp_path / "run", **kwargs})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_train_takes_one_set_string_and_expands_home(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOME", str(tmp_path))
+    run = sprl.train(**{**TINY, "iterations": 1}, set="agent.learning_rate=1e-4", out="~/r")
+    assert run.path == tmp_path / "r" and run.config.agent.params["learning_rate"] == 1e-4
 
 
 def test_api_refuses_bad_contexts_spaces_and_settings_with_sprl_errors():
