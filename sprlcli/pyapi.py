@@ -247,10 +247,18 @@ class _CheckedContexts(gym.Wrapper):
         return getattr(self.env, name)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options is not None and not isinstance(options, Mapping):
+            raise ConfigError(
+                f"reset(options={excerpt(options)}) of env '{self._name}': options is a "
+                "mapping, e.g. {'context': c}."
+            )
         context = (options or {}).get("context")
         if context is not None:
-            c = np.asarray(context, dtype=float)
             space = self._space
+            try:
+                c = np.asarray(context, dtype=float)
+            except (TypeError, ValueError):  # text, a mapping: not numbers at all
+                c = np.full(space.dim + 1, np.nan)
             if c.size != space.dim or not space.contains(c.reshape(1, -1))[0]:
                 raise ConfigError(
                     f"reset(options={{'context': {excerpt(context)}}}) of env '{self._name}': "

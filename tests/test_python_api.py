@@ -162,9 +162,11 @@ def test_api_refuses_bad_contexts_spaces_and_settings_with_sprl_errors():
     """docs/python-api.md promises SprlError: not numpy's reshape error, an OverflowError
     from an infinite box, or a NaN context the simulator would quietly play."""
     env = sprl.make_env("point_mass")
-    for bad in ([1.0, 2.0, 3.0], [np.nan, 1.0], [9.0, 1.0]):
+    for bad in ([1.0, 2.0, 3.0], [np.nan, 1.0], [9.0, 1.0], "abc", ["a", "b"], {"x": 1}):
         with pytest.raises(sprl.ConfigError, match=r"a context is 2 finite numbers, gate_position"):
-            env.reset(options={"context": np.array(bad)})
+            env.reset(options={"context": bad})
+    with pytest.raises(sprl.ConfigError, match="options is a mapping"):
+        env.reset(options=[1])
     obs, _ = env.reset(options={"context": np.array([1.0, 1.0])})
     assert np.all(np.isfinite(obs))
     with pytest.raises(sprl.ConfigError, match="render_mode 'human2'"):
@@ -175,3 +177,28 @@ def test_api_refuses_bad_contexts_spaces_and_settings_with_sprl_errors():
     cur = sprl.make_curriculum("random", space=([-4.0, 0.5], [4.0, 8.0]))
     with pytest.raises(sprl.ConfigError, match="update_every must be a positive number"):
         sprl.CurriculumWrapper(env, cur, update_every=0)
+
+
+@pytest.mark.parametrize(
+    "env_id, good, bad",
+    [
+        ("sprl/PointMass-v0", [1.0, 1.0], ([np.nan, 1.0], [1.0, 1.0, 1.0], "ab")),
+        ("sprl/Maze-v0", [0.0, 6.0], ([0.0, np.inf], [1.0])),
+        ("sprl/PickAndPlace-v0", [0.5], ([np.nan], [0.5, 0.5])),
+    ],
+)
+def test_gymnasium_ids_refuse_contexts_of_the_wrong_size_or_not_finite(env_id, good, bad):
+    """A raw gym.make env: a NaN context would play a NaN episode (pick-and-place snapped it
+    to the first recorded state), a wrong size failed in numpy's reshape."""
+    import gymnasium as gym
+    import sprl_envs  # noqa: F401 - registers the ids
+
+    env = gym.make(env_id)
+    try:
+        obs, _ = env.reset(seed=0, options={"context": np.array(good)})
+        assert np.all(np.isfinite(obs))
+        for c in bad:
+            with pytest.raises(ValueError, match=f"{env_id}: reset.*takes"):
+                env.reset(options={"context": c})
+    finally:
+        env.close()

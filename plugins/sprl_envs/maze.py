@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 from pydantic import Field
 
+from sprl_envs._context import context_array
 from sprl_envs.frames import MazePainter, PaintedFrames
 from sprlcli.api import (
     API_VERSION,
@@ -248,7 +249,7 @@ class MazeEnv(PaintedFrames, gym.Env):
         context = None if options is None else options.get("context")
         if context is None:
             context = self.target.sample(1, self.np_random)[0]
-        self.goal = np.asarray(context, dtype=float).reshape(2).copy()
+        self.goal = context_array(context, 2, "sprl/Maze-v0", "the goal x, y").copy()
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = self.np_random.uniform(START_LOW, START_HIGH)
         mujoco.mj_forward(self.model, self.data)

@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 from pydantic import Field
 
+from sprl_envs._context import context_array
 from sprlcli.api import API_VERSION, EnvPlugin, EvalProtocol, GymBatchEnv, PluginParams
 from sprlcli.contexts import Atoms, ContextSpace, Distribution, Empirical, Gaussian
 from sprlcli.quiet import GYMNASIUM_ROBOTICS_NOTICES, dropping_lines
@@ -346,7 +347,8 @@ class PickAndPlaceEnv(gym.Env):
         if c is None:
             i = int(self.np_random.integers(len(self.contexts)))
         else:
-            i = int(np.argmin(np.abs(self.contexts[:, 0] - float(np.asarray(c).reshape(-1)[0]))))
+            t = context_array(c, 1, "sprl/PickAndPlace-v0", "the demonstration time t")[0]
+            i = int(np.argmin(np.abs(self.contexts[:, 0] - t)))
         self._context = float(self.contexts[i, 0])
         set_state(self.fetch.model, self.fetch.data, self.demo.states[i])
         if not self.cube_in_gripper():

@@ -19,6 +19,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sprl_envs._context import context_array
 from sprl_envs.frames import PaintedFrames, PointMassPainter
 from sprlcli.api import API_VERSION, BatchEnv, EnvPlugin, EvalProtocol, PluginParams, RNGState
 from sprlcli.contexts import Atoms, ContextSpace, Distribution, Gaussian, GaussianMixture, Uniform
@@ -125,7 +126,7 @@ class PointMassEnv(PaintedFrames, gym.Env):
         ctx = None if options is None else options.get("context")
         if ctx is None:
             ctx = self.np_random.uniform(CONTEXT_LOW, CONTEXT_HIGH)
-        self._context = np.asarray(ctx, dtype=np.float64).reshape(2)
+        self._context = context_array(ctx, 2, "sprl/PointMass-v0", "gate_position, gate_width")
         self._state = START.copy()
         self._t = 0
         self._new_episode = True
