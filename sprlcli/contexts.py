@@ -44,11 +44,11 @@ class ContextSpace:
         object.__setattr__(self, "low", low)
         object.__setattr__(self, "high", high)
         finite = bool(np.all(np.isfinite(low)) and np.all(np.isfinite(high)))
-        if low.shape != high.shape or not finite or np.any(high <= low):
+        if low.size == 0 or low.shape != high.shape or not finite or np.any(high <= low):
             # NaN slips through high <= low; inf makes a box nothing can be sampled from.
             raise ValueError(
                 f"invalid context bounds low={low}, high={high}: they must be finite, of one "
-                "shape, with low < high"
+                "shape (at least one context dimension), with low < high"
             )
         if len(self.names) != low.size:
             raise ValueError(f"{len(self.names)} names for a {low.size}-D context space")

@@ -299,6 +299,33 @@ def _default_initial(space: ContextSpace) -> Callable[[str], Distribution]:
     return initial
 
 
+def _check_context_args(
+    where: str,
+    env: Any,
+    seed: Any,
+    gamma: Any,
+    *functions: Any,
+) -> None:
+    """What numpy or the first update would otherwise fail on, with a message naming it."""
+    if env is not None and not isinstance(env, EnvPlugin):
+        raise ConfigError(
+            f"{where}(env={excerpt(env)}): env is a plugin name (e.g. 'point_mass') or an env "
+            "plugin instance."
+        )
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"{where}(seed={excerpt(seed)}): a seed is an integer >= 0.")
+    if gamma is not None and (
+        isinstance(gamma, bool)
+        or not isinstance(gamma, (int, float, np.floating))
+        or not 0.0 <= float(gamma) <= 1.0
+    ):
+        raise ConfigError(f"{where}(gamma={excerpt(gamma)}): gamma is a number in [0, 1].")
+    names = ("value_fn", "policy_fn", "initial_obs_fn")
+    for name, fn in zip(names, functions, strict=True):
+        if fn is not None and not callable(fn):
+            raise ConfigError(f"{where}({name}={excerpt(fn)}): {name} is a function or None.")
+
+
 def curriculum_context(
     *,
     env: EnvPlugin | None = None,
@@ -320,6 +347,7 @@ def curriculum_context(
     same context a curriculum made from Python sees. ``horizon`` defaults to the env's;
     ``where`` names the caller in errors.
     """
+    _check_context_args(where, env, seed, gamma, value_fn, policy_fn, initial_obs_fn)
     if space is not None:
         ctx_space = _as_space(space)
     elif env is not None:
@@ -338,6 +366,16 @@ def curriculum_context(
         target = targets[tname]
     elif target is None:
         target = Uniform(ctx_space.low, ctx_space.high)
+    if not isinstance(target, Distribution):
+        raise ConfigError(
+            f"{where}(target={excerpt(target)}): a target is a distribution (sprl.Uniform, "
+            "sprl.Gaussian, ...) or the name of one of the env's targets."
+        )
+    if target.dim != ctx_space.dim:
+        raise ConfigError(
+            f"{where}(target=...): the target is {target.dim}-D but the contexts are "
+            f"{ctx_space.dim}-D ({', '.join(ctx_space.names)})."
+        )
     if isinstance(initial, Distribution):
         fixed = initial
         initial_fn: Callable[[str], Distribution] = lambda family: fixed  # noqa: E731
@@ -386,6 +424,8 @@ def make_curriculum(
     curriculum's parameters. Curricula that need the agent's critic or policy (their
     ``requires``, e.g. PLR's ``value_fn``) refuse to build without them.
     """
+    if not isinstance(name, str):
+        raise ConfigError(f"sprl.make_curriculum({excerpt(name)}): the curriculum is its name.")
     plugin = env_plugin(env) if isinstance(env, str) else env
     if plugin is None and space is None:
         raise ConfigError(

@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from sprlcli.api import Curriculum, EpisodeBatch, EpisodeRecord
-from sprlcli.errors import ConfigError
+from sprlcli.errors import ConfigError, TrainingDiverged, excerpt
 
 
 class CurriculumWrapper(gym.Wrapper):
@@ -41,14 +41,28 @@ class CurriculumWrapper(gym.Wrapper):
         gamma: float | None = None,
     ) -> None:
         super().__init__(env)
-        if update_every is not None and update_every < 1:
+        if not isinstance(curriculum, Curriculum):
+            raise ConfigError(
+                f"CurriculumWrapper(curriculum={excerpt(curriculum)}): give a curriculum, e.g. "
+                "sprl.make_curriculum('wb_sprl', env='point_mass')."
+            )
+        if update_every is not None and (
+            isinstance(update_every, bool)
+            or not isinstance(update_every, (int, np.integer))
+            or update_every < 1
+        ):
             raise ConfigError(
                 f"CurriculumWrapper(update_every={update_every!r}): update_every must be a "
                 "positive number of episodes, or None to call update() yourself."
             )
+        g = curriculum.ctx.gamma if gamma is None else gamma
+        if isinstance(g, bool) or not isinstance(g, (int, float, np.floating)) or not 0 <= g <= 1:
+            raise ConfigError(
+                f"CurriculumWrapper(gamma={excerpt(g)}): gamma is a number in [0, 1]."
+            )
         self.curriculum = curriculum
         self.update_every = update_every
-        self.gamma = float(curriculum.ctx.gamma if gamma is None else gamma)
+        self.gamma = float(g)
         self.episodes = 0  # finished episodes reported by this wrapper
         self.update_log: list[dict[str, Any]] = []
         self.context: np.ndarray | None = None
@@ -67,7 +81,7 @@ class CurriculumWrapper(gym.Wrapper):
         options = dict(options or {})
         if options.get("context") is None:
             options["context"] = self.next_context()
-        self.context = np.asarray(options["context"], dtype=float).reshape(-1)
+        self.context = self._checked_context(options["context"])
         obs, info = self.env.reset(seed=seed, options=options)
         self._obs = np.asarray(obs)
         self._initial_obs = np.asarray(obs, dtype=np.float32).copy()
@@ -79,6 +93,15 @@ class CurriculumWrapper(gym.Wrapper):
         return obs, info
 
     def step(self, action):
+        if not self._in_flight:
+            # After the end an episode is reported; a further step would start an unreported
+            # one with the old context (gymnasium's own rule: reset first).
+            raise gym.error.ResetNeeded(
+                "CurriculumWrapper.step() before reset()"
+                if not self._started
+                else "CurriculumWrapper.step() after the episode ended: call reset() for the "
+                "next context first"
+            )
         obs, reward, terminated, truncated, info = self.env.step(action)
         reward = float(reward)
         self._ret += reward
@@ -127,8 +150,30 @@ class CurriculumWrapper(gym.Wrapper):
         )
         return info
 
+    def _checked_context(self, context: Any) -> np.ndarray:
+        space = self.curriculum.ctx.space
+        try:
+            c = np.asarray(context, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            c = np.full(space.dim + 1, np.nan)
+        if c.size != space.dim or not np.all(np.isfinite(c)):
+            raise ConfigError(
+                f"CurriculumWrapper.reset(): the context {excerpt(context)} is not "
+                f"{space.dim} finite numbers ({', '.join(space.names)}), the curriculum's "
+                "contexts."
+            )
+        return c
+
     def _finish(self) -> None:
         assert self.context is not None  # set by reset(), which step() follows
+        if not (np.isfinite(self._ret) and np.isfinite(self._disc)):
+            # A NaN return would reach the curriculum's update (numpy's "probabilities contain
+            # NaN" in a sampler, far from its cause).
+            raise TrainingDiverged(
+                f"CurriculumWrapper: the episode with context {excerpt(self.context.tolist())} "
+                f"returned {self._ret} (a NaN or infinite reward: a NaN action, or an env "
+                "that diverged); it was not reported to the curriculum."
+            )
         record = EpisodeRecord(
             context=self.context.copy(),
             discounted_return=self._disc,

@@ -202,3 +202,59 @@ def test_gymnasium_ids_refuse_contexts_of_the_wrong_size_or_not_finite(env_id, g
                 env.reset(options={"context": c})
     finally:
         env.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"env": 5}, r"env is a plugin name"),
+        ({"seed": "a"}, r"a seed is an integer >= 0"),
+        ({"seed": -1}, r"a seed is an integer >= 0"),
+        ({"gamma": 2.0}, r"gamma is a number in \[0, 1\]"),
+        ({"gamma": float("nan")}, r"gamma is a number in \[0, 1\]"),
+        ({"target": 3}, r"a target is a distribution"),
+        ({"target": sprl.Uniform(np.zeros(3), np.ones(3))}, r"the target is 3-D but .* 2-D"),
+        ({"value_fn": 3}, r"value_fn is a function or None"),
+        ({"space": ([], [])}, r"at least one context dimension"),
+    ],
+)
+def test_make_curriculum_refuses_what_its_first_update_would_fail_on(kwargs, match):
+    args = {"env": "point_mass", **kwargs} if "space" not in kwargs else kwargs
+    with pytest.raises(sprl.ConfigError, match=match):
+        sprl.make_curriculum("wb_sprl", **args)
+
+
+def test_wrapper_checks_its_arguments_the_call_order_contexts_and_returns():
+    import gymnasium as gym
+
+    cur = sprl.make_curriculum("random", space=([-4.0, 0.5], [4.0, 8.0]), seed=0)
+    env = sprl.make_env("point_mass")
+    for kwargs, match in [
+        ({"update_every": "10"}, "update_every must be a positive number"),
+        ({"update_every": 2.5}, "update_every must be a positive number"),
+        ({"update_every": True}, "update_every must be a positive number"),
+        ({"gamma": 5.0}, r"gamma is a number in \[0, 1\]"),
+        ({"gamma": "x"}, r"gamma is a number in \[0, 1\]"),
+    ]:
+        with pytest.raises(sprl.ConfigError, match=match):
+            sprl.CurriculumWrapper(env, cur, **kwargs)
+    with pytest.raises(sprl.ConfigError, match="give a curriculum"):
+        sprl.CurriculumWrapper(env, "wb_sprl")
+    w = sprl.CurriculumWrapper(env, cur)
+    with pytest.raises(gym.error.ResetNeeded, match="before reset"):
+        w.step(np.zeros(2))
+    with pytest.raises(sprl.ConfigError, match="not 2 finite numbers"):
+        w.reset(options={"context": [1.0, 2.0, 3.0]})
+    w.reset(seed=0)
+    done = False
+    while not done:
+        _, _, terminated, truncated, _ = w.step(np.zeros(2))
+        done = terminated or truncated
+    with pytest.raises(gym.error.ResetNeeded, match="after the episode ended"):
+        w.step(np.zeros(2))
+    assert w.episodes == 1
+    w.reset()
+    with pytest.raises(sprl.TrainingDiverged, match="not reported to the curriculum"):
+        while True:
+            w.step(np.full(2, np.nan))
+    assert w.episodes == 1
