@@ -296,6 +296,10 @@ def train(
         Text(f"run directory {run.path}: {budget_line(cfg, session.iteration)}"),
         soft_wrap=True,
     )
+    from sprlcli.threads import oversubscription_note
+
+    if (note := oversubscription_note(cfg.train.threads)) is not None:
+        err.print(Text(f"note: {note}"), soft_wrap=True)
     try:
         # With --json, stderr gets plain lines too: a script that captures it reads lines,
         # not a redrawn bar.

@@ -125,6 +125,13 @@ class Uniform(Distribution):
     def __init__(self, low: ArrayLike, high: ArrayLike) -> None:
         self.low = np.asarray(low, dtype=float)
         self.high = np.asarray(high, dtype=float)
+        finite = bool(np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high)))
+        if self.low.shape != self.high.shape or not finite or np.any(self.high <= self.low):
+            # Else a warning here, and numpy's "high - low < 0" at the first sample.
+            raise ValueError(
+                f"Uniform(low={self.low}, high={self.high}): the bounds must be finite, of one "
+                "shape, with low < high"
+            )
         self.dim = self.low.size
         self._log_density = -float(np.sum(np.log(self.high - self.low)))
 
@@ -153,7 +160,12 @@ class Gaussian(Distribution):
         self.mean = np.asarray(mean, dtype=float)
         self.cov = np.atleast_2d(np.asarray(cov, dtype=float))
         self.dim = self.mean.size
-        self.chol = np.linalg.cholesky(self.cov)
+        if self.cov.shape != (self.dim, self.dim):
+            raise ValueError(
+                f"Gaussian: a {self.dim}-D mean needs a {self.dim} x {self.dim} covariance, "
+                f"not one of shape {self.cov.shape}"
+            )
+        self.chol = np.linalg.cholesky(self.cov)  # LinAlgError (a ValueError): not pos. definite
         self.low = None if low is None else np.asarray(low, dtype=float)
         self.high = None if high is None else np.asarray(high, dtype=float)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -189,6 +190,10 @@ def train(
     cfg = resolve_config(config, flags, sets, "sprl.train()")
     argv = ["sprl.train", *(f"{k}={v!r}" for k, v in flags.items() if v is not None)]
     run, session = start_run(cfg, out_path, overwrite, argv)
+    from sprlcli.threads import oversubscription_note
+
+    if (note := oversubscription_note(cfg.train.threads)) is not None:
+        warnings.warn(note, RuntimeWarning, stacklevel=2)
     try:
         run_training(cfg, run, on_event=on_event, session=session)
     finally:
@@ -237,6 +242,14 @@ class _CheckedContexts(gym.Wrapper):
     def __init__(self, env: gym.Env, space: ContextSpace, name: str) -> None:
         super().__init__(env)
         self._space, self._name = space, name
+        self._has_reset = False
+
+    def step(self, action: Any):
+        if not self._has_reset:  # gymnasium.make's OrderEnforcing rule, for make_env too
+            raise gym.error.ResetNeeded(
+                f"env '{self._name}': call reset() before step() (it sets the context)."
+            )
+        return self.env.step(action)
 
     def __getattr__(self, name: str) -> Any:
         # The env's own attributes (pick-and-place's cube_in_gripper(), stump tracks'
@@ -264,7 +277,9 @@ class _CheckedContexts(gym.Wrapper):
                     f"reset(options={{'context': {excerpt(context)}}}) of env '{self._name}': "
                     f"a context is {space.dim} finite numbers, {space.bounds_text()}."
                 )
-        return self.env.reset(seed=seed, options=options)
+        out = self.env.reset(seed=seed, options=options)
+        self._has_reset = True
+        return out
 
 
 # --------------------------------------------------------------------------- curricula

@@ -28,6 +28,21 @@ THREAD_VARS = (
 )
 
 
+def oversubscription_note(threads: int) -> str | None:
+    """What to tell a user whose ``train.threads`` exceeds the cores this process may use
+    (None when it does not): 1000 threads on 2 cores made a 0.4 s run take 71 s."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    if threads <= cores:
+        return None
+    return (
+        f"train.threads={threads} is more than the {cores} core(s) this process may use; "
+        "torch's threads then take turns and training slows down (the paper's runs use 1)."
+    )
+
+
 def single_threaded_process() -> None:
     """Put this whole process on one thread, without restoring anything (a worker process).
 

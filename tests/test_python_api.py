@@ -258,3 +258,36 @@ def test_wrapper_checks_its_arguments_the_call_order_contexts_and_returns():
         while True:
             w.step(np.full(2, np.nan))
     assert w.episodes == 1
+
+
+def test_distributions_env_arguments_and_make_env_order_are_checked_where_given():
+    """Each failed only later: numpy's 'high - low < 0' at the first sample or reset, an
+    AttributeError at the maze's reset, a step from a default state before any reset."""
+    import gymnasium as gym
+    import sprl_envs  # noqa: F401 - registers the ids
+
+    for low, high in (([1.0, 1.0], [0.0, 0.0]), ([np.nan, 0.0], [1.0, 1.0]), ([0.0], [1, 1])):
+        with pytest.raises(ValueError, match="bounds must be finite, of one shape"):
+            sprl.Uniform(low, high)
+    with pytest.raises(ValueError, match="a 2-D mean needs a 2 x 2 covariance"):
+        sprl.Gaussian(np.zeros(2), np.eye(3))
+    with pytest.raises(ValueError, match="sprl/Maze-v0: target='uniform' is not a 2-D"):
+        gym.make("sprl/Maze-v0", target="uniform")
+    with pytest.raises(ValueError, match="sprl/StumpTracks-v0: context_low"):
+        gym.make("sprl/StumpTracks-v0", context_low=(5.0, 5.0), context_high=(1.0, 1.0))
+    env = sprl.make_env("point_mass")
+    with pytest.raises(gym.error.ResetNeeded, match="call reset\\(\\) before step"):
+        env.step(np.zeros(2))
+    env.reset(seed=0)
+    assert np.all(np.isfinite(env.step(np.zeros(2))[0]))
+
+
+def test_more_threads_than_cores_is_said(tmp_path):
+    import os
+
+    from sprlcli.threads import oversubscription_note
+
+    cores = len(os.sched_getaffinity(0))
+    assert oversubscription_note(cores) is None
+    with pytest.warns(RuntimeWarning, match=f"train.threads={cores + 1} is more than the {cores}"):
+        sprl.train(**{**TINY, "iterations": 1}, threads=cores + 1, out=tmp_path / "r")

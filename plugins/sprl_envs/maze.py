@@ -235,6 +235,11 @@ class MazeEnv(PaintedFrames, gym.Env):
         self.data = mujoco.MjData(self.model)
         self.frame_skip = frame_skip(self.model)
         self.v_max = self.model.actuator_ctrlrange[:, 1].copy()
+        if target is not None and not (isinstance(target, Distribution) and target.dim == 2):
+            raise ValueError(
+                f"sprl/Maze-v0: target={target!r} is not a 2-D distribution of goals (e.g. "
+                "sprl.Uniform(low, high)); leave it out for the uniform one."
+            )
         self.target = Uniform(CONTEXT_LOW, CONTEXT_HIGH) if target is None else target
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = observation_space(self.model)

@@ -192,6 +192,18 @@ class StumpTracksEnv(BipedalWalker):
         EzPickle.__init__(self, context_low, context_high, max_episode_steps, render_mode)
         self.context_low = np.asarray(context_low, dtype=float)
         self.context_high = np.asarray(context_high, dtype=float)
+        lo, hi = self.context_low, self.context_high
+        if (
+            lo.shape != (2,)
+            or hi.shape != (2,)
+            or not np.all(np.isfinite([lo, hi]))
+            or np.any(hi < lo)
+        ):
+            raise ValueError(
+                f"sprl/StumpTracks-v0: context_low={context_low!r}, context_high="
+                f"{context_high!r} are not a box of (stump_height, spacing): two finite numbers "
+                "each, low <= high."
+            )
         self.max_episode_steps = int(max_episode_steps)
         self.context = np.zeros(2)
         self.stump_x = np.zeros(0)
