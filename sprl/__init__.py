@@ -18,6 +18,7 @@ from sprlcli import __version__
 # public name -> module that defines it
 _EXPORTS = {
     "train": "sprlcli.pyapi",
+    "resume": "sprlcli.pyapi",
     "load_run": "sprlcli.pyapi",
     "Run": "sprlcli.pyapi",
     "make_env": "sprlcli.pyapi",
@@ -38,6 +39,7 @@ _EXPORTS = {
 __all__ = [
     "__version__",
     "train",
+    "resume",
     "load_run",
     "Run",
     "make_env",
@@ -60,7 +62,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time __getattr__ imports
     from sprlcli.api import EpisodeBatch, EpisodeRecord
     from sprlcli.contexts import ContextSpace, Gaussian, Uniform
     from sprlcli.errors import ConfigError, OutOfMemory, PluginError, SprlError, TrainingDiverged
-    from sprlcli.pyapi import Run, load_run, make_curriculum, make_env, train
+    from sprlcli.pyapi import Run, load_run, make_curriculum, make_env, resume, train
     from sprlcli.wrapper import CurriculumWrapper
 
 

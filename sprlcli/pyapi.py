@@ -160,7 +160,7 @@ def train(
     curriculum, seed 0, 200 iterations, the env's paper hyperparameters). ``out`` defaults to
     ``runs/ENV-TARGET-CURRICULUM-seedN``. ``on_event(kind, data)``
     receives the loop's progress events. Ctrl-C stops the run with its last checkpoint kept
-    (``sprl train --resume OUT`` continues it).
+    (:func:`resume`, or ``sprl train --resume OUT``, continues it).
     """
     from sprlcli.start import resolve_config, run_flags, start_run
     from sprlcli.training import train as run_training
@@ -198,6 +198,40 @@ def train(
         run_training(cfg, run, on_event=on_event, session=session)
     finally:
         run.unlock()  # start_run locked it; a later sprl.train or --resume may write it again
+    return load_run(run.path)
+
+
+def resume(
+    path: str | Path,
+    iterations: int | None = None,
+    *,
+    device: str | None = None,
+    on_event: Callable[[str, dict[str, Any]], None] | None = None,
+) -> Run:
+    """Continue a run from its last checkpoint, like ``sprl train --resume PATH``, and return
+    the finished :class:`Run` (at once if it is complete).
+
+    ``iterations`` extends the run to that many iterations in all (never fewer than it has);
+    ``device`` continues it on another torch device. What ``sprl train --resume`` prints as a
+    note (e.g. a LATEST that pointed nowhere) is a ``RuntimeWarning`` here.
+    """
+    from sprlcli.resume import prepare_resume
+    from sprlcli.training import train as run_training
+
+    if on_event is not None and not callable(on_event):
+        raise ConfigError(
+            f"sprl.resume(on_event=...) takes a function (kind, data), not {on_event!r}."
+        )
+    run_path = _as_path(path, "sprl.resume(path=...)")
+    argv = ["sprl.resume", str(run_path), *([f"iterations={iterations!r}"] if iterations else [])]
+    run, cfg, session = prepare_resume(run_path, iterations, argv, device=device)
+    try:
+        for note in run.notes:
+            warnings.warn(note, RuntimeWarning, stacklevel=2)
+        if session is not None:
+            run_training(cfg, run, on_event=on_event, session=session)
+    finally:
+        run.unlock()  # prepare_resume locked it
     return load_run(run.path)
 
 

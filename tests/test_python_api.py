@@ -291,3 +291,23 @@ def test_more_threads_than_cores_is_said(tmp_path):
     assert oversubscription_note(cores) is None
     with pytest.warns(RuntimeWarning, match=f"train.threads={cores + 1} is more than the {cores}"):
         sprl.train(**{**TINY, "iterations": 1}, threads=cores + 1, out=tmp_path / "r")
+
+
+def test_resume_continues_an_interrupted_run_and_extends_a_finished_one(tmp_path):
+    def stop_after_first(kind: str, data: dict) -> None:
+        if kind == "iteration" and data["iteration"] == 1:
+            raise KeyboardInterrupt
+
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        sprl.train(**{**TINY, "iterations": 3}, out=out, on_event=stop_after_first)
+    assert not sprl.load_run(out).complete
+    events: list[str] = []
+    run = sprl.resume(out, on_event=lambda kind, data: events.append(kind))
+    assert run.complete and [r["iteration"] for r in run.rows] == [1, 2, 3]
+    assert events.count("iteration") == 2  # only the two iterations it had left
+    again = sprl.resume(out)  # complete: nothing to train, the same rows
+    assert [r["eval_return"] for r in again.rows] == [r["eval_return"] for r in run.rows]
+    assert sprl.resume(out, iterations=4).final["iteration"] == 4
+    with pytest.raises(sprl.ConfigError, match="takes a path"):
+        sprl.resume("")
