@@ -298,8 +298,8 @@ def train(
     )
     from sprlcli.threads import oversubscription_note
 
-    if (note := oversubscription_note(cfg.train.threads)) is not None:
-        err.print(Text(f"note: {note}"), soft_wrap=True)
+    if (threads_note := oversubscription_note(cfg.train.threads)) is not None:
+        err.print(Text(f"note: {threads_note}"), soft_wrap=True)
     try:
         # With --json, stderr gets plain lines too: a script that captures it reads lines,
         # not a redrawn bar.
