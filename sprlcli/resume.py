@@ -88,12 +88,17 @@ def _prepare_locked(
             "would shorten it. Give at least as many iterations as are done."
         )
     if run.is_complete and done == cfg.train.iterations:
-        # Nothing to train, but the checkpoint is the truth: a metrics.csv deleted or emptied
-        # since the run completed is written again from it.
+        # Nothing to train, but the checkpoint is the truth: a metrics.csv or updates.jsonl
+        # deleted or emptied since the run completed is written again from it.
+        repaired = []
         if state is not None and run.repair_metrics(state["rows"]):
+            repaired.append(("metrics.csv", "metrics"))
+        if state is not None and run.repair_updates(state["updates"]):
+            repaired.append(("updates.jsonl", "curriculum updates"))
+        for name, what in repaired:
             run.notes.append(
-                f"{run.path / 'metrics.csv'} did not hold the run's metrics; it "
-                "was written again from the last checkpoint."
+                f"{run.path / name} did not hold the run's {what}; it was written again from "
+                "the last checkpoint."
             )
         return run, cfg, None
     if not os.access(run.path, os.W_OK | os.X_OK):

@@ -486,8 +486,15 @@ class RunDir:
         """Rewrite metrics.csv from ``rows`` (a checkpoint's) where it does not hold them,
         e.g. deleted or emptied after the run completed; True if it was rewritten. A file
         that holds them is left untouched (its modification time dates a report's inputs)."""
-        path = self.path / "metrics.csv"
-        text = self._metrics_text(rows)
+        return self._repair(self.path / "metrics.csv", self._metrics_text(rows))
+
+    def repair_updates(self, updates: list[dict[str, Any]]) -> bool:
+        """:meth:`repair_metrics` for updates.jsonl and a checkpoint's ``updates``."""
+        text = "".join(json.dumps(u, default=_json_default) + "\n" for u in updates)
+        return self._repair(self.path / "updates.jsonl", text)
+
+    @staticmethod
+    def _repair(path: Path, text: str) -> bool:
         try:
             if path.read_bytes() == text.encode("utf-8"):  # bytes: csv writes \r\n
                 return False

@@ -311,3 +311,20 @@ def test_resume_continues_an_interrupted_run_and_extends_a_finished_one(tmp_path
     assert sprl.resume(out, iterations=4).final["iteration"] == 4
     with pytest.raises(sprl.ConfigError, match="takes a path"):
         sprl.resume("")
+
+
+def test_resume_of_a_complete_run_writes_a_lost_updates_file_again(tmp_path):
+    """The checkpoint holds the updates: a deleted or emptied updates.jsonl of a complete run
+    comes back byte for byte (the hint of Run.updates' error), a whole one is not touched."""
+    run = sprl.train(**TINY, curriculum="wb_sprl", out=tmp_path / "run")
+    updates = run.path / "updates.jsonl"
+    whole = updates.read_bytes()
+    assert run.updates(), "wb_sprl logs an update per iteration"
+    stamp = updates.stat().st_mtime_ns
+    sprl.resume(run.path)
+    assert updates.stat().st_mtime_ns == stamp
+    for damage in (updates.unlink, lambda: updates.write_bytes(b"{not json\n")):
+        damage()
+        with pytest.warns(RuntimeWarning, match="updates.jsonl did not hold the run's"):
+            sprl.resume(run.path)
+        assert updates.read_bytes() == whole
