@@ -162,6 +162,7 @@ def train(
     receives the loop's progress events. Ctrl-C stops the run with its last checkpoint kept
     (:func:`resume`, or ``sprl train --resume OUT``, continues it).
     """
+    from sprlcli.runs import PYTHON_WORDS
     from sprlcli.start import resolve_config, run_flags, start_run
     from sprlcli.training import train as run_training
 
@@ -189,7 +190,7 @@ def train(
     }
     cfg = resolve_config(config, flags, sets, "sprl.train()")
     argv = ["sprl.train", *(f"{k}={v!r}" for k, v in flags.items() if v is not None)]
-    run, session = start_run(cfg, out_path, overwrite, argv)
+    run, session = start_run(cfg, out_path, overwrite, argv, PYTHON_WORDS)
     from sprlcli.threads import oversubscription_note
 
     if (note := oversubscription_note(cfg.train.threads)) is not None:

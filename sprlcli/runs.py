@@ -40,6 +40,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterable
+from dataclasses import dataclass
 from enum import StrEnum
 from importlib import metadata
 from pathlib import Path
@@ -152,6 +153,19 @@ class LineCache:
         return out
 
 
+@dataclass(frozen=True)
+class Wording:
+    """How an error names the options of the command that made a run."""
+
+    out: str
+    overwrite: str
+    resume: str  # with {path}
+
+
+CLI_WORDS = Wording("--out", "--overwrite", "`sprl train --resume {path}`")
+PYTHON_WORDS = Wording("out=", "overwrite=True", "`sprl.resume('{path}')`")
+
+
 class RunDir:
     """A run directory on disk (see the module docstring for its layout)."""
 
@@ -170,18 +184,20 @@ class RunDir:
     # -- creation -------------------------------------------------------------------------------
 
     @staticmethod
-    def check_free(path: Path, overwrite: bool) -> None:
+    def check_free(path: Path, overwrite: bool, words: Wording = CLI_WORDS) -> None:
         """Refuse an existing non-empty directory, unless ``overwrite`` and sprl made it.
 
         ``--overwrite`` deletes the folder, so it is honoured only for a folder that holds a
         run (``config.yaml`` and ``meta.json``) or an experiment (``experiment.json``), never
-        for the working directory or one of its parents.
+        for the working directory or one of its parents. ``words`` names the options as the
+        caller knows them (the CLI's flags, or :data:`PYTHON_WORDS`).
         """
         path = Path(path)
+        out, over = words.out, words.overwrite
         if path.is_symlink() and not path.exists():
             raise ConfigError(
                 f"run directory {path} is a symlink to {os.readlink(path)}, which does not "
-                "exist. Create that folder, or choose another --out."
+                f"exist. Create that folder, or choose another {out}."
             )
         if path.exists() and not path.is_dir():
             raise ConfigError(f"run directory {path} exists and is not a directory.")
@@ -191,17 +207,17 @@ class RunDir:
             raise ConfigError(
                 f"{path} already exists and is not a sprl run directory (it has no config.yaml "
                 f"and meta.json; it holds e.g. '{_first_entry(path)}'). sprl replaces only "
-                "folders it made, so nothing was changed. Choose another --out."
+                f"folders it made, so nothing was changed. Choose another {out}."
             )
         if overwrite and _holds_cwd(path):
             raise ConfigError(
-                f"{path} is the working directory or one of its parents; --overwrite will not "
-                "delete it. Choose another --out."
+                f"{path} is the working directory or one of its parents; {over} will not "
+                f"delete it. Choose another {out}."
             )
         if not overwrite:
             raise ConfigError(
-                f"run directory {path} already exists. Use `sprl train --resume {path}` to "
-                "continue it, or --overwrite to start it again from scratch."
+                f"run directory {path} already exists. Use {words.resume.format(path=path)} to "
+                f"continue it, or {over} to start it again from scratch."
             )
 
     @classmethod
@@ -212,6 +228,7 @@ class RunDir:
         argv: list[str],
         overwrite: bool = False,
         lock: bool = False,
+        words: Wording = CLI_WORDS,
     ) -> RunDir:
         """A new run directory at ``path`` (``check_free`` says what ``overwrite`` replaces).
 
@@ -219,20 +236,20 @@ class RunDir:
         stays locked until :meth:`unlock` or the process ends.
         """
         path = Path(path)
-        cls.check_free(path, overwrite)
+        cls.check_free(path, overwrite, words)
         made = not path.exists()
         try:
             path.mkdir(parents=True, exist_ok=True)
         except OSError as exc:  # read-only, a file on the way, a dangling symlink
             raise ConfigError(
                 f"cannot create the run directory {path}: {reason(exc)}. Nothing was "
-                "written; choose another --out."
+                f"written; choose another {words.out}."
             ) from None
         run = cls(path)
         run.fresh, run._made_folder = True, made
         if lock:
             run.lock()
-            cls.check_free(path, overwrite)  # again: another process may have got here first
+            cls.check_free(path, overwrite, words)  # again: another process may have got here
         try:
             return run.reset(cfg, argv)
         except OSError as exc:

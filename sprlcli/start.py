@@ -17,7 +17,7 @@ from typing import Any
 from sprlcli import config as cfgmod
 from sprlcli.config import RunConfig
 from sprlcli.errors import ConfigError
-from sprlcli.runs import RunDir
+from sprlcli.runs import CLI_WORDS, RunDir, Wording
 
 
 def run_flags(
@@ -65,7 +65,11 @@ def default_run_dir(cfg: RunConfig) -> Path:
 
 
 def start_run(
-    cfg: RunConfig, out: Path | None, overwrite: bool, argv: list[str]
+    cfg: RunConfig,
+    out: Path | None,
+    overwrite: bool,
+    argv: list[str],
+    words: Wording = CLI_WORDS,
 ) -> tuple[RunDir, Any]:
     """The new run directory of the resolved ``cfg`` and its built ``training.Session``.
 
@@ -76,7 +80,7 @@ def start_run(
     from sprlcli.training import Session  # torch and SB3: only once a run really starts
 
     path = Path(out) if out is not None else default_run_dir(cfg)
-    RunDir.check_free(path, overwrite)
+    RunDir.check_free(path, overwrite, words)
     session = Session.build(cfg)
-    run = RunDir.create(path, cfg, argv, overwrite=overwrite, lock=True)
+    run = RunDir.create(path, cfg, argv, overwrite=overwrite, lock=True, words=words)
     return run, session

@@ -328,3 +328,16 @@ def test_resume_of_a_complete_run_writes_a_lost_updates_file_again(tmp_path):
         with pytest.warns(RuntimeWarning, match="updates.jsonl did not hold the run's"):
             sprl.resume(run.path)
         assert updates.read_bytes() == whole
+
+
+def test_errors_name_the_python_arguments_not_the_cli_flags(tiny_run, tmp_path):
+    """A Python caller is told overwrite=True and sprl.resume, not --overwrite / --resume."""
+    with pytest.raises(sprl.ConfigError) as err:
+        sprl.train(**TINY, out=tiny_run)
+    assert f"sprl.resume('{tiny_run}')" in str(err.value) and "overwrite=True" in str(err.value)
+    assert "--" not in str(err.value)
+    users = tmp_path / "mine"
+    users.mkdir()
+    (users / "notes.txt").write_text("x")
+    with pytest.raises(sprl.ConfigError, match=r"Choose another out=\.$"):
+        sprl.train(**TINY, out=users)
