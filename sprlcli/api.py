@@ -492,6 +492,13 @@ class Agent(abc.ABC):
         return None
 
 
+def is_discount(value: object) -> bool:
+    """Whether ``value`` can be a discount factor gamma: a real number in [0, 1] (not a bool,
+    not NaN)."""
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    return ok and 0.0 <= float(value) <= 1.0  # type: ignore[arg-type]
+
+
 @dataclass
 class CurriculumContext:
     """What the loop hands a curriculum at construction.

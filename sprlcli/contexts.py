@@ -15,6 +15,16 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 
+def as_context(value: object, dim: int) -> np.ndarray | None:
+    """``value`` as one context, ``dim`` finite floats in a 1-D array; None if it is not one
+    (not numbers at all, another size, NaN or inf). The callers say what was wrong, where."""
+    try:
+        c = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):  # text, a mapping
+        return None
+    return c if c.size == dim and bool(np.all(np.isfinite(c))) else None
+
+
 def logsumexp(a: np.ndarray, axis: int | None = None) -> np.ndarray:
     """scipy.special.logsumexp, imported on first use: scipy.special takes 0.2 s to import,
     half of what ``sprl --help`` costs, and only density evaluations need it."""

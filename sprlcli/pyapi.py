@@ -21,9 +21,9 @@ import numpy as np
 
 from sprlcli import config as cfgmod
 from sprlcli import registry
-from sprlcli.api import CurriculumContext, EnvPlugin
+from sprlcli.api import CurriculumContext, EnvPlugin, is_discount
 from sprlcli.config import RunConfig, TrainSection
-from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform
+from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform, as_context
 from sprlcli.errors import ConfigError, PluginError, did_you_mean, excerpt, reason
 
 # --------------------------------------------------------------------------- runs
@@ -107,6 +107,11 @@ def _as_path(value: Any, where: str) -> Path:
     raise ConfigError(f"{where} takes a path (a non-empty str or os.PathLike), not {value!r}.")
 
 
+def _check_on_event(on_event: Any, where: str) -> None:
+    if on_event is not None and not callable(on_event):
+        raise ConfigError(f"{where}(on_event=...) takes a function (kind, data), not {on_event!r}.")
+
+
 # --------------------------------------------------------------------------- training
 
 # Keywords of train() beyond its named arguments: the train section's fields, and the
@@ -166,10 +171,7 @@ def train(
     from sprlcli.start import resolve_config, run_flags, start_run
     from sprlcli.training import train as run_training
 
-    if on_event is not None and not callable(on_event):
-        raise ConfigError(
-            f"sprl.train(on_event=...) takes a function (kind, data), not {on_event!r}."
-        )
+    _check_on_event(on_event, "sprl.train")
     if config is not None and not isinstance(config, (Mapping, str, os.PathLike)):
         raise ConfigError(
             f"sprl.train(config=...) takes a YAML file's path or a mapping, not {config!r}."
@@ -219,10 +221,7 @@ def resume(
     from sprlcli.resume import prepare_resume
     from sprlcli.training import train as run_training
 
-    if on_event is not None and not callable(on_event):
-        raise ConfigError(
-            f"sprl.resume(on_event=...) takes a function (kind, data), not {on_event!r}."
-        )
+    _check_on_event(on_event, "sprl.resume")
     run_path = _as_path(path, "sprl.resume(path=...)")
     argv = ["sprl.resume", str(run_path), *([f"iterations={iterations!r}"] if iterations else [])]
     run, cfg, session = prepare_resume(run_path, iterations, argv, device=device)
@@ -303,11 +302,8 @@ class _CheckedContexts(gym.Wrapper):
         context = (options or {}).get("context")
         if context is not None:
             space = self._space
-            try:
-                c = np.asarray(context, dtype=float)
-            except (TypeError, ValueError):  # text, a mapping: not numbers at all
-                c = np.full(space.dim + 1, np.nan)
-            if c.size != space.dim or not space.contains(c.reshape(1, -1))[0]:
+            c = as_context(context, space.dim)
+            if c is None or not space.contains(c.reshape(1, -1))[0]:
                 raise ConfigError(
                     f"reset(options={{'context': {excerpt(context)}}}) of env '{self._name}': "
                     f"a context is {space.dim} finite numbers, {space.bounds_text()}."
@@ -364,11 +360,7 @@ def _check_context_args(
         )
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ConfigError(f"{where}(seed={excerpt(seed)}): a seed is an integer >= 0.")
-    if gamma is not None and (
-        isinstance(gamma, bool)
-        or not isinstance(gamma, (int, float, np.floating))
-        or not 0.0 <= float(gamma) <= 1.0
-    ):
+    if gamma is not None and not is_discount(gamma):
         raise ConfigError(f"{where}(gamma={excerpt(gamma)}): gamma is a number in [0, 1].")
     names = ("value_fn", "policy_fn", "initial_obs_fn")
     for name, fn in zip(names, functions, strict=True):

@@ -507,7 +507,7 @@ class RunDir:
 
     def repair_updates(self, updates: list[dict[str, Any]]) -> bool:
         """:meth:`repair_metrics` for updates.jsonl and a checkpoint's ``updates``."""
-        text = "".join(json.dumps(u, default=_json_default) + "\n" for u in updates)
+        text = "".join(_update_line(u) for u in updates)
         return self._repair(self.path / "updates.jsonl", text)
 
     @staticmethod
@@ -560,9 +560,7 @@ class RunDir:
         )
 
     def write_updates(self, updates: Iterable[dict[str, Any]]) -> None:
-        lines = self._update_lines.lines(
-            list(updates), lambda u: json.dumps(u, default=_json_default) + "\n"
-        )
+        lines = self._update_lines.lines(list(updates), _update_line)
         atomic_write(self.path / "updates.jsonl", "".join(lines), durable=False)
 
     # -- checkpoints ----------------------------------------------------------------------------
@@ -684,6 +682,11 @@ class RunDir:
 
     def mark_complete(self) -> None:
         atomic_write(self.complete_marker, time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+
+
+def _update_line(update: dict[str, Any]) -> str:
+    """One line of updates.jsonl."""
+    return json.dumps(update, default=_json_default) + "\n"
 
 
 def is_sprl_folder(path: Path) -> bool:

@@ -19,7 +19,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sprlcli.api import Curriculum, EpisodeBatch, EpisodeRecord
+from sprlcli.api import Curriculum, EpisodeBatch, EpisodeRecord, is_discount
+from sprlcli.contexts import as_context
 from sprlcli.errors import ConfigError, TrainingDiverged, excerpt
 
 
@@ -56,7 +57,7 @@ class CurriculumWrapper(gym.Wrapper):
                 "positive number of episodes, or None to call update() yourself."
             )
         g = curriculum.ctx.gamma if gamma is None else gamma
-        if isinstance(g, bool) or not isinstance(g, (int, float, np.floating)) or not 0 <= g <= 1:
+        if not is_discount(g):
             raise ConfigError(
                 f"CurriculumWrapper(gamma={excerpt(g)}): gamma is a number in [0, 1]."
             )
@@ -152,11 +153,8 @@ class CurriculumWrapper(gym.Wrapper):
 
     def _checked_context(self, context: Any) -> np.ndarray:
         space = self.curriculum.ctx.space
-        try:
-            c = np.asarray(context, dtype=float).reshape(-1)
-        except (TypeError, ValueError):
-            c = np.full(space.dim + 1, np.nan)
-        if c.size != space.dim or not np.all(np.isfinite(c)):
+        c = as_context(context, space.dim)
+        if c is None:
             raise ConfigError(
                 f"CurriculumWrapper.reset(): the context {excerpt(context)} is not "
                 f"{space.dim} finite numbers ({', '.join(space.names)}), the curriculum's "

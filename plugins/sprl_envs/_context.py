@@ -6,6 +6,9 @@ from typing import Any
 
 import numpy as np
 
+from sprlcli.contexts import as_context
+from sprlcli.errors import excerpt
+
 
 def context_array(c: Any, dim: int, env: str, names: str) -> np.ndarray:
     """``c`` as ``dim`` finite floats; a ValueError naming the env and the context otherwise.
@@ -14,14 +17,10 @@ def context_array(c: Any, dim: int, env: str, names: str) -> np.ndarray:
     episode, and a context of the wrong size fails in numpy's reshape. The bounds stay the
     caller's contract (docs/envs.md); ``sprl.make_env`` checks them too.
     """
-    try:
-        arr = np.asarray(c, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        arr = None
-    if arr is None or arr.size != dim or not np.all(np.isfinite(arr)):
-        text = repr(c)
-        text = text if len(text) <= 80 else text[:77] + "..."
+    arr = as_context(c, dim)
+    if arr is None:
         raise ValueError(
-            f"{env}: reset(options={{'context': {text}}}) takes {dim} finite number(s) ({names})."
+            f"{env}: reset(options={{'context': {excerpt(c)}}}) takes {dim} finite number(s) "
+            f"({names})."
         )
     return arr

@@ -33,7 +33,7 @@ from gymnasium.utils import EzPickle
 from pydantic import Field
 
 from sprlcli.api import API_VERSION, EnvPlugin, EvalProtocol, GymBatchEnv, PluginParams
-from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform
+from sprlcli.contexts import ContextSpace, Distribution, Gaussian, Uniform, as_context
 
 
 def _load_bipedal_walker() -> ModuleType:
@@ -154,8 +154,8 @@ def percent_mastered(returns: np.ndarray, threshold: float = MASTERY_THRESHOLD) 
 
 
 def _as_context(c: Any) -> np.ndarray:
-    arr = np.asarray(c, dtype=float).reshape(-1)
-    if arr.size != 2 or not np.all(np.isfinite(arr)):
+    arr = as_context(c, 2)
+    if arr is None:
         raise ValueError(f"a stump-tracks context is (stump_height, spacing), got {c!r}")
     return arr
 
