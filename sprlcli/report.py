@@ -157,9 +157,10 @@ def build_report(exp: Experiment, aggregate: str = "mean") -> Report:
     spec = exp.spec
     ev = spec.evaluation
     metrics = [ev.metric, *ev.extra_metrics]
-    known = ({t.name for t in spec.targets}, set(spec.curricula))
-    reported = [r for r in exp.runs if r.target in known[0] and r.curriculum in known[1]]
-    unreported = [r.run_id for r in exp.runs if r not in reported]
+    spec_targets = {t.name for t in spec.targets}
+    in_spec = [r.target in spec_targets and r.curriculum in spec.curricula for r in exp.runs]
+    reported = [r for r, keep in zip(exp.runs, in_spec, strict=True) if keep]
+    unreported = [r.run_id for r, keep in zip(exp.runs, in_spec, strict=True) if not keep]
     targets = [t.name for t in spec.targets if any(r.target == t.name for r in reported)]
     curricula = [c for c in spec.curricula if any(r.curriculum == c for r in reported)]
     finals: dict[tuple[str, str, str], list[float]] = {}
